@@ -1,18 +1,25 @@
+"""torch_nnosc.trajectory: desired paths (derivatives against finite differences, geometry against
+the analytic circle) and their validation before a run (workspace, joint limits, singularities)."""
+
 import math
 
 import pytest
 import torch
 
-from torch_nnosc.config import load_config
-from torch_nnosc.errors import TrajectoryError
-from torch_nnosc.factory import build_trajectory
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.trajectory import Circle, FigureEight, PointToPoint, validate_trajectory
+from torch_nnosc.errors import ConfigError, TrajectoryError
+from torch_nnosc.kinematics import Kinematics, pose_error
+from torch_nnosc.robot import load_robot
+from torch_nnosc.trajectory import Circle, FigureEight, PointToPoint, make_trajectory, validate_trajectory
 
 
 @pytest.fixture(scope="module")
-def start(home_q):
-    p, R = Kinematics().forward_kinematics(home_q)
+def kin():
+    return Kinematics()
+
+
+@pytest.fixture(scope="module")
+def start(kin, home_q):
+    p, R = kin.forward_kinematics(home_q)
     return p[0], R[0]
 
 
@@ -34,6 +41,16 @@ def test_starts_at_rest_at_the_start_pose_and_derivatives_are_consistent(cls, st
     for t0 in (0.3, 0.9, 1.7, 3.1):
         _fd_check(traj, t0)
     assert float(s.R[0].sub(start[1]).abs().max()) == 0.0  # constant orientation, tool down
+    later = traj.sample(torch.tensor([0.7, 2.3]))
+    assert float(later.xd_dot[:, 3:].abs().max()) == 0.0 and float(later.xd_ddot[:, 3:].abs().max()) == 0.0
+
+
+def test_sample_shapes(start):
+    s = Circle(*start).sample(torch.linspace(0, 1, 7))
+    assert s.p.shape == (7, 3) and s.R.shape == (7, 3, 3) and s.xd_dot.shape == s.xd_ddot.shape == (7, 6)
+    row = s.row(3, batch=4)
+    assert row.p.shape == (4, 3) and row.R.shape == (4, 3, 3)
+    torch.testing.assert_close(row.p[2], s.p[3])
 
 
 def test_circle_geometry(start):
@@ -45,30 +62,92 @@ def test_circle_geometry(start):
     torch.testing.assert_close(s.p[:, 2], torch.full((201,), float(start[0][2]), dtype=torch.float64))  # horizontal
     speed = s.xd_dot[:, :3].norm(dim=1)
     torch.testing.assert_close(speed, torch.full((201,), 2 * math.pi * 0.075 / 2.0, dtype=torch.float64))
+    # centripetal acceleration v²/r towards the centre after the ramp
+    acc = s.xd_ddot[:, :3]
+    torch.testing.assert_close(acc.norm(dim=1), speed**2 / 0.075, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close((acc * (centre - s.p)).sum(1) / (acc.norm(dim=1) * 0.075), torch.ones(201).double())
     # after the ramp the path repeats every period
     torch.testing.assert_close(traj.sample(torch.tensor([4.2])).p, traj.sample(torch.tensor([6.2])).p)
 
 
-def test_default_circle_is_valid_and_starts_at_home(home_q):
-    traj, path = build_trajectory(load_config(None))
+@pytest.mark.parametrize("plane,normal", [("xy", 2), ("xz", 1), ("yz", 0)])
+def test_planes(start, plane, normal):
+    s = Circle(*start, plane=plane).sample(torch.linspace(0, 4, 50))
+    assert float((s.p[:, normal] - start[0][normal]).abs().max()) == 0.0
+    assert float((s.p - start[0]).abs().max()) > 0.1
+
+
+def test_point_to_point_reaches_and_holds_the_displacement(start):
+    d = torch.tensor([0.1, -0.05, 0.02], dtype=torch.float64)
+    traj = PointToPoint(*start, displacement=d, duration=2.0)
+    s = traj.sample(torch.tensor([1.0, 2.0, 3.0]))
+    torch.testing.assert_close(s.p[0], start[0] + 0.5 * d)  # the quintic is half-way at half time
+    torch.testing.assert_close(s.p[1:], (start[0] + d).expand(2, 3))
+    assert float(s.xd_dot[1:].abs().max()) == 0.0 and float(s.xd_ddot[1:].abs().max()) == 0.0
+
+
+def test_make_trajectory_and_bad_arguments(start):
+    assert isinstance(make_trajectory("figure_eight", *start), FigureEight)
+    assert make_trajectory("circle", *start, size=0.05).radius == 0.05
+    with pytest.raises(ConfigError, match="trajectory shape"):
+        make_trajectory("spiral", *start)
+    with pytest.raises(ConfigError, match="trajectory plane"):
+        Circle(*start, plane="xw")
+    with pytest.raises(ConfigError, match="period"):
+        Circle(*start, period=0.0)
+    with pytest.raises(ConfigError, match="finite"):
+        Circle(torch.tensor([math.nan, 0, 0]), start[1])
+
+
+# --- validation before a run ---------------------------------------------------------------------
+def test_the_home_circle_is_valid_and_starts_at_home(kin, start, home_q):
+    """IK along the path: q[0] is the home pose and every sample reaches its target (eq. 117 error)."""
+    traj = Circle(*start)
+    path = validate_trajectory(traj, kin, 3.0, home_q, check_dt=0.05)
     torch.testing.assert_close(path.q[0], home_q)
+    assert path.q.shape == (61, 6) and path.t.shape == (61,)
+    target = traj.sample(path.t)
+    p, R = kin.forward_kinematics(path.q)
+    assert float(pose_error(target.p, target.R, p, R).abs().max()) < 1e-6
     assert path.min_singular_value > 0.02
+    s_min = torch.linalg.svdvals(kin.jacobian(path.q))[:, -1]
+    assert path.min_singular_value == pytest.approx(float(s_min.min()), rel=1e-9)
+    assert 0 < path.max_joint_margin_used < math.pi
 
 
-def test_a_circle_outside_the_workspace_is_refused():
+@pytest.mark.parametrize("name", ["ur5e", "panda"])
+def test_the_home_circle_of_the_other_robots_is_valid(name):
+    robot = load_robot(name)
+    kin = Kinematics(robot)
+    home = torch.tensor(robot.keyframe("home"), dtype=torch.float64)
+    p, R = kin.forward_kinematics(home)
+    path = validate_trajectory(Circle(p[0], R[0]), kin, 3.0, home, check_dt=0.1)
+    assert path.q.shape == (31, robot.n_dof)
+    pq, _ = kin.forward_kinematics(path.q)
+    torch.testing.assert_close(pq, Circle(p[0], R[0]).sample(path.t).p, rtol=0, atol=1e-6)
+
+
+def test_a_circle_outside_the_workspace_is_refused(kin, start, home_q):
     with pytest.raises(TrajectoryError, match=r"leaves the workspace at t = [\d.]+ s, desired position \["):
-        build_trajectory(load_config(None, ["trajectory.size=0.9"]))
+        validate_trajectory(Circle(*start, radius=0.9), kin, 3.0, home_q, check_dt=0.05)
 
 
-def test_joint_limits_are_checked():
+def test_joint_limits_are_checked(kin, start, home_q):
     # pulling the tool in towards the base folds the elbow onto its limit
+    traj = PointToPoint(*start, displacement=(-0.3, 0.0, 0.0), duration=3.0)
     with pytest.raises(TrajectoryError, match=r"exceeds the limits of joint 3 at t = 2\.\d+ s, desired position \["):
-        build_trajectory(load_config(None, ["trajectory.shape=point_to_point", "trajectory.displacement=[-0.3, 0, 0]",
-                                            "trajectory.period=3"]))
+        validate_trajectory(traj, kin, 3.0, home_q)
 
 
-def test_a_path_near_a_singularity_is_refused(start, home_q):
+def test_a_path_near_a_singularity_is_refused(kin, start, home_q):
     # pushing the tool out stretches the arm towards the elbow singularity
     traj = PointToPoint(*start, displacement=(0.3, 0.0, 0.0), duration=3.0)
     with pytest.raises(TrajectoryError, match=r"near a singularity at t = 2\.\d+ s, desired position \[0\.8"):
-        validate_trajectory(traj, Kinematics(), 3.0, home_q)
+        validate_trajectory(traj, kin, 3.0, home_q)
+
+
+def test_validation_arguments_are_checked(kin, start, home_q):
+    with pytest.raises(ConfigError, match="too many"):
+        validate_trajectory(Circle(*start), kin, 1e4, home_q, check_dt=1e-3)
+    with pytest.raises(ConfigError, match="check_dt"):
+        validate_trajectory(Circle(*start), kin, 1.0, home_q, check_dt=0.0)

@@ -1,42 +1,130 @@
 """torch_nnosc: neural-network adaptive operational-space motion control with a velocity observer.
 
 A PyTorch implementation of Soewandito, Oetomo & Ang (2010), "Neuro-Adaptive Motion Control with
-Velocity Observer in Operational Space Formulation", on a simulated PUMA 560 (MuJoCo).
+Velocity Observer in Operational Space Formulation", for any serial arm MuJoCo can compile (the
+PUMA 560, UR5e and Franka Panda are embedded).
 
 Main entry points::
 
-    from torch_nnosc import NNObserverController, PumaPlant, load_config, Experiment
-    controller = NNObserverController.from_checkpoint("runs/nn_observer/last.pt")
-    tau = controller(q_measured, target)          # (B, 6) rad -> (B, 6) N m
+    import torch_nnosc as nn
+    controller = nn.load_controller("runs/nn_observer/last.pt")   # a new run starts from q
+    tau = controller(q_measured, target)          # (B, n) rad -> (B, n) N m
 
-Modules: ``robot`` (the MJCF description), ``kinematics`` (pytorch-kinematics), ``dynamics``
-(eqs. 1-5), ``sim`` (MuJoCo plant, the only MuJoCo importer), ``networks`` (eqs. 37-40),
-``laws`` (eqs. 61, 71-78, 124-131), ``observer`` (eqs. 31-32, 112-117), ``filters``,
-``controllers`` (eqs. 17-22, 118-123, Lagrangian baseline), ``trajectory``, ``experiment``
-(closed loop, warm-up, Table 1), ``config``, ``checkpoint``, ``logger``, ``plots``, ``cli``.
+Layers, imported lazily (``nnosc --help`` loads none of them): ``robot`` (the MuJoCo-compiled
+description), ``kinematics``, ``dynamics`` (eqs. 1-5), ``sim`` (the only module that steps
+MuJoCo), ``networks`` (eqs. 37-40), ``laws`` (eqs. 61, 71-78, 124-131), ``observer`` (eqs. 31-32,
+112-117), ``controllers`` (eqs. 17-22, 118-123, Lagrangian baseline), ``trajectory``, ``config``,
+``build``, ``checkpoint``, ``experiment`` (closed loop, warm-up, Table 1), ``identify``,
+``tune``, ``cli``.
 """
 
-__version__ = "0.1.0"
+from __future__ import annotations
 
-from .errors import (CheckpointError, ConfigError, DivergenceError, ModelFileError, NNOSCError,  # noqa: E402
-                     NonFiniteError, ShapeError, SingularityError, StabilityError, TrajectoryError)
-from .robot import RobotDescription, load_robot, puma560  # noqa: E402
-from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle  # noqa: E402
-from .dynamics import RigidBodyDynamics, TaskSpaceDynamics  # noqa: E402
-from .networks import TermNetworks, ThreeLayerNetwork  # noqa: E402
-from .observer import VelocityObserver  # noqa: E402
-from .controllers import (LagrangianController, NNFilteredController, NNObserverController,  # noqa: E402
-                          TaskSpaceController)
-from .trajectory import Circle, FigureEight, PointToPoint, TaskTarget  # noqa: E402
-from .config import ExperimentConfig, load_config  # noqa: E402
+import importlib
+from importlib import metadata as _metadata
+from typing import TYPE_CHECKING
+
+try:
+    __version__ = _metadata.version("torch-nnosc")
+except _metadata.PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+# public name -> the module that defines it (imported on first access)
+_LAZY = {
+    "NNOSCError": "errors",
+    "ShapeError": "errors",
+    "NonFiniteError": "errors",
+    "ModelFileError": "errors",
+    "SingularityError": "errors",
+    "ConfigError": "errors",
+    "StabilityError": "errors",
+    "TrajectoryError": "errors",
+    "CheckpointError": "errors",
+    "DivergenceError": "errors",
+    "OutputError": "errors",
+    "TuneError": "errors",
+    "Pose": "targets",
+    "TaskTarget": "targets",
+    "RobotDescription": "robot",
+    "load_robot": "robot",
+    "Kinematics": "kinematics",
+    "orientation_error": "kinematics",
+    "pose_error": "kinematics",
+    "rotation_angle": "kinematics",
+    "RigidBodyDynamics": "dynamics",
+    "TaskSpaceDynamics": "dynamics",
+    "Plant": "sim",
+    "TermNetworks": "networks",
+    "ThreeLayerNetwork": "networks",
+    "NetworkGains": "specs",
+    "NetworkSpec": "specs",
+    "ObserverGains": "specs",
+    "FilterSpec": "specs",
+    "NullSpaceGains": "specs",
+    "VelocityObserver": "observer",
+    "TaskSpaceController": "controllers",
+    "NNObserverController": "controllers",
+    "NNFilteredController": "controllers",
+    "LagrangianController": "controllers",
+    "Circle": "trajectory",
+    "FigureEight": "trajectory",
+    "PointToPoint": "trajectory",
+    "ExperimentConfig": "config",
+    "load_config": "config",
+    "build_controller": "build",
+    "build_plant": "build",
+    "build_trajectory": "build",
+    "load_controller": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "load_checkpoint": "checkpoint",
+    "Experiment": "experiment",
+    "closed_loop_run": "experiment",
+    "run_table1": "experiment",
+    "format_table1": "experiment",
+}
+
+__all__ = ["__version__", *sorted(_LAZY)]
 
 
-def __getattr__(name):
-    # MuJoCo is imported only when the plant or the experiment is asked for
-    if name == "PumaPlant":
-        from .sim import PumaPlant
-        return PumaPlant
-    if name in ("Experiment", "run_table1", "format_table1"):
-        from . import experiment
-        return getattr(experiment, name)
-    raise AttributeError(f"module 'torch_nnosc' has no attribute {name!r}")
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'torch_nnosc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run time
+    from .build import build_controller, build_plant, build_trajectory  # noqa: F401
+    from .checkpoint import load_checkpoint, load_controller, save_checkpoint  # noqa: F401
+    from .config import ExperimentConfig, load_config  # noqa: F401
+    from .controllers import LagrangianController, NNFilteredController, NNObserverController, TaskSpaceController  # noqa: F401
+    from .dynamics import RigidBodyDynamics, TaskSpaceDynamics  # noqa: F401
+    from .errors import (  # noqa: F401
+        CheckpointError,
+        ConfigError,
+        DivergenceError,
+        ModelFileError,
+        NNOSCError,
+        NonFiniteError,
+        OutputError,
+        ShapeError,
+        SingularityError,
+        StabilityError,
+        TrajectoryError,
+        TuneError,
+    )
+    from .experiment import Experiment, closed_loop_run, format_table1, run_table1  # noqa: F401
+    from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle  # noqa: F401
+    from .networks import TermNetworks, ThreeLayerNetwork  # noqa: F401
+    from .observer import VelocityObserver  # noqa: F401
+    from .robot import RobotDescription, load_robot  # noqa: F401
+    from .sim import Plant  # noqa: F401
+    from .specs import FilterSpec, NetworkGains, NetworkSpec, NullSpaceGains, ObserverGains  # noqa: F401
+    from .targets import Pose, TaskTarget  # noqa: F401
+    from .trajectory import Circle, FigureEight, PointToPoint  # noqa: F401

@@ -1,14 +1,32 @@
-"""Input checks used at the public boundary (the strict kernels below it assume clean input)."""
+"""Input checks used at the public boundary (the strict kernels below it assume clean input).
+
+:func:`as_batch` shapes tensors; :func:`finite_number`, :func:`positive_int` and
+:func:`gain_tensor` are the one implementation of "a gain must be a finite positive number (or a
+vector of them, or one per robot)" that the constructors and the config share.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import torch
 
-from .errors import NonFiniteError, ShapeError
+from .errors import ConfigError, NonFiniteError, ShapeError
+
+__all__ = ["as_batch", "finite_number", "positive_int", "gain_tensor"]
 
 
-def as_batch(x, name: str, width: int | tuple[int, ...], *, dtype: torch.dtype, device: torch.device,
-             batch: int | None = None, finite: bool = True) -> torch.Tensor:
+def as_batch(
+    x,
+    name: str,
+    width: int | tuple[int, ...],
+    *,
+    dtype: torch.dtype,
+    device: torch.device,
+    batch: int | None = None,
+    finite: bool = True,
+) -> torch.Tensor:
     """Return ``x`` as a ``(B, *width)`` tensor of ``dtype`` on ``device``.
 
     Accepts tensors, numpy arrays and nested lists; an unbatched ``width``-shaped input becomes
@@ -16,9 +34,14 @@ def as_batch(x, name: str, width: int | tuple[int, ...], *, dtype: torch.dtype, 
     :class:`NonFiniteError` when ``finite`` and the input holds NaN/Inf.
     """
     tail = (width,) if isinstance(width, int) else tuple(width)
-    if (torch.is_tensor(x) and x.dtype == dtype and x.device == device and x.ndim == len(tail) + 1
-            and tuple(x.shape[1:]) == tail and (batch is None or x.shape[0] == batch)):
-        # fast path (the control loop): only the finiteness check remains
+    if (
+        torch.is_tensor(x)
+        and x.dtype == dtype
+        and x.device == device
+        and x.ndim == len(tail) + 1
+        and tuple(x.shape[1:]) == tail
+        and (batch is None or x.shape[0] == batch)
+    ):
         if finite and not bool(torch.isfinite(x).all()):
             _raise_non_finite(x, name)
         return x
@@ -31,7 +54,7 @@ def as_batch(x, name: str, width: int | tuple[int, ...], *, dtype: torch.dtype, 
         raise ShapeError(f"{name}: expected a real floating-point tensor, got dtype {x.dtype}")
     if tuple(x.shape) == tail:
         x = x.unsqueeze(0)
-    expected = f"(B, {', '.join(map(str, tail))})" if batch is None else f"({batch}, {', '.join(map(str, tail))})"
+    expected = f"({'B' if batch is None else batch}, {', '.join(map(str, tail))})"
     if x.ndim != len(tail) + 1 or tuple(x.shape[1:]) != tail:
         raise ShapeError(f"{name}: expected shape {expected}, got {tuple(x.shape)}")
     if batch is not None and x.shape[0] != batch:
@@ -45,3 +68,84 @@ def as_batch(x, name: str, width: int | tuple[int, ...], *, dtype: torch.dtype, 
 def _raise_non_finite(x: torch.Tensor, name: str) -> None:
     rows = torch.nonzero(~torch.isfinite(x).reshape(x.shape[0], -1).all(dim=1)).flatten().tolist()
     raise NonFiniteError(f"{name}: non-finite values in batch rows {rows[:8]}")
+
+
+def finite_number(
+    value, name: str, *, positive: bool = True, allow_zero: bool = False, error: type[Exception] = ConfigError
+) -> float:
+    """``float(value)`` if it is a finite real number (and ``> 0``, or ``>= 0`` with ``allow_zero``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if torch.is_tensor(value) and value.numel() == 1:
+            value = float(value)
+        else:
+            raise error(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise error(f"{name} must be finite, got {value!r}")
+    if positive and not (value >= 0 if allow_zero else value > 0):
+        raise error(f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
+    return value
+
+
+def positive_int(
+    value, name: str, *, minimum: int = 1, maximum: int | None = None, error: type[Exception] = ConfigError
+) -> int:
+    """``value`` if it is an integer in ``[minimum, maximum]``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise error(f"{name} must be an integer, got {value!r}")
+    if value < minimum or (maximum is not None and value > maximum):
+        upper = f" and <= {maximum}" if maximum is not None else ""
+        raise error(f"{name} must be >= {minimum}{upper}, got {value!r}")
+    return value
+
+
+def gain_tensor(
+    value,
+    name: str,
+    batch: int,
+    width: int = 1,
+    *,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+    allow_zero: bool = False,
+) -> torch.Tensor:
+    """A gain as a finite, positive ``(batch, width)`` tensor: the one parser of gain values.
+
+    ``value`` may be a number (every robot, every axis), a sequence of ``width`` numbers (every
+    robot), or a tensor / nested sequence shaped ``()``, ``(width,)``, ``(batch, width)`` or, for
+    per-robot values of a ``width``-1 gain, ``(batch,)``. A per-robot vector gain is always 2-D,
+    so ``(6,)`` means six axes even when ``batch == 6``. Raises :class:`ConfigError` naming ``name``.
+    """
+    try:
+        t = torch.as_tensor(value if torch.is_tensor(value) else _plain(value), dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise ConfigError(f"{name} must be a number or a list of numbers, got {value!r}") from None
+    if t.ndim == 0 or t.ndim == 1 and t.shape[0] == width:
+        t = t.expand(batch, width)
+    elif t.ndim == 1 and width == 1 and t.shape[0] == batch:
+        t = t.unsqueeze(1)
+    elif t.ndim == 2 and t.shape == (batch, width):
+        pass
+    elif t.ndim == 2 and t.shape == (batch, 1):
+        t = t.expand(batch, width)
+    else:
+        per_axis = f" or {width} values" if width > 1 else ""
+        raise ConfigError(
+            f"{name} must be one value{per_axis}, or one per robot "
+            f"(shape ({batch}, {width})), got shape {tuple(t.shape)}"
+        )
+    if not bool(torch.isfinite(t).all()):
+        raise ConfigError(f"{name} must be finite, got {t.flatten()[:6].tolist()}")
+    if not bool((t >= 0).all() if allow_zero else (t > 0).all()):
+        raise ConfigError(
+            f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {t.flatten()[:6].tolist()}"
+        )
+    return t.to(dtype=dtype, device=device).clone()
+
+
+def _plain(value):
+    if isinstance(value, bool):
+        raise TypeError
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return [_plain(v) for v in value]
+    return value

@@ -1,53 +1,195 @@
 """Typed, strict experiment configuration: YAML files validated into dataclasses.
 
-Every key is declared below with its type and default; the defaults are the observer
-controller's experiment (``configs/nn_observer.yaml`` lists them all). Loading refuses an
-unknown key, a value of the wrong type and a non-positive gain with a :class:`ConfigError` that
-names the dotted key and the file, and checks the forward-Euler stability products
-(``dt·F·κ``, ``dt·G·κ``, ``dt·max(lD + Λ2)``, see :mod:`torch_nnosc.laws`).
+Every key is declared below with its type and default; the defaults are the PUMA 560 observer
+controller's experiment (``configs/puma560/nn_observer.yaml`` lists them all). Loading refuses an
+unknown key, a value of the wrong type, a non-finite number (``.inf``, ``.nan``), a non-positive
+gain, a duplicate key and YAML aliases with a :class:`ConfigError` that names the dotted key and
+the file, and checks the forward-Euler stability products (:func:`torch_nnosc.specs.stability_products`).
+
+The ``controller`` section is a tagged union: its ``type`` (``nn_observer``, ``nn_filtered``,
+``lagrangian``) decides which keys it holds, and a key of another controller is an error that
+says whose it is.
+
+Gains may differ per robot of a batch (``run.batch_size``): ``{per_robot: [v1, v2, ...]}`` gives
+one value (or one six-vector) per robot, ``{value: v, spread: s, seed: k}`` draws each robot's
+value log-uniformly in ``[v / (1 + s), v (1 + s)]``.
 
 Overrides use dotted keys with YAML values: ``--set warmup.passes=3 --set controller.lambda_1=25``.
+Presets live in ``configs/<robot>/<controller>.yaml`` (installed with the package).
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Literal, Union
 
+import torch
 import yaml
 
-from .errors import ConfigError
+from ._checks import gain_tensor
+from .choices import (
+    BoundMode,
+    ControllerType,
+    DType,
+    EmbeddedRobot,
+    InitMode,
+    Plane,
+    StabilityPolicy,
+    TrajectoryShape,
+    options,
+)
+from .errors import ConfigError, StabilityError
+from .specs import (
+    FilteredGains,
+    FilterSpec,
+    LagrangianGains,
+    NetworkGains,
+    NetworkSpec,
+    NullSpaceGains,
+    ObserverGains,
+    check_stability,
+    stability_products,
+)
 
 __all__ = [
-    "TermConfig", "NetworksConfig", "ControllerConfig", "PlantConfig", "TrajectoryConfig", "WarmupConfig",
-    "LoggingConfig", "RunConfig", "ExperimentConfig", "load_config", "config_from_dict", "config_to_dict",
-    "apply_overrides", "preset_path", "PRESETS",
+    "PerRobot",
+    "RobotConfig",
+    "NullSpaceConfig",
+    "ObserverControllerConfig",
+    "FilteredControllerConfig",
+    "LagrangianControllerConfig",
+    "TermConfig",
+    "NetworksConfig",
+    "PlantConfig",
+    "TrajectoryConfig",
+    "WarmupConfig",
+    "LoggingConfig",
+    "RunConfig",
+    "ExperimentConfig",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "apply_overrides",
+    "preset_path",
+    "PRESETS",
+    "read_yaml",
+    "resolve_gain",
 ]
 
-PRESETS = ("nn_observer", "nn_filtered", "lagrangian")
-CONTROLLER_TYPES = PRESETS
+PRESETS: tuple[str, ...] = options(ControllerType)
+ROBOTS: tuple[str, ...] = options(EmbeddedRobot)
 ORI_TENTH = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
+_MAX_TEXT = 120  # characters of a value quoted in an error message
 
-Vec = Union[float, list[float]]  # a scalar for all six task axes, or six values [x, y, z, rx, ry, rz]
+
+def _short(value: Any, quote: bool = True) -> str:
+    """``repr(value)`` (``str`` with ``quote=False``) cut to a bounded length for error messages."""
+    text = repr(value) if quote else str(value)
+    return text if len(text) <= _MAX_TEXT else text[:_MAX_TEXT] + f"... ({len(text)} characters)"
+
+
+@dataclass
+class PerRobot:
+    """A gain with one value per robot: ``per_robot`` (B values), or ``value`` spread log-uniformly
+    by the factor ``1 + spread`` with the generator ``seed``."""
+
+    per_robot: list[float | list[float]] | None = None
+    value: float | list[float] | None = None
+    spread: float | None = None
+    seed: int = 0
+
+
+Gain = float | list[float] | PerRobot  # one value, six (task axes) or n (joints), or per robot
+
+
+@dataclass
+class RobotConfig:
+    """The arm: an embedded robot (``puma560``, ``ur5e``, ``panda``) or a path to an MJCF/URDF
+    file, and its end-effector site (default ``ee``, else ``attachment_site``)."""
+
+    model: str = "puma560"
+    ee_site: str | None = None
+
+
+@dataclass
+class NullSpaceConfig:
+    """Posture term of a redundant arm (n > 6), unused for n = 6: ``τ₀ = Kp (q_home − q) − Kv q̇_f``."""
+
+    Kp: Gain = 20.0  # [N m/rad]
+    Kv: Gain = 4.0  # [N m s/rad]
+    filter_cutoff_hz: Gain = 20.0
+    filter_order: int = 2
+
+
+@dataclass
+class ObserverControllerConfig:
+    """NN controller with velocity observer (eqs. 17-32, 71-78, 112-117)."""
+
+    type: Literal["nn_observer"] = "nn_observer"
+    lambda_1: Gain = field(default_factory=lambda: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0])
+    lambda_2: Gain = 60.0
+    l_D: Gain = 300.0
+    xdot_max: Gain = field(default_factory=lambda: [1.0, 1.0, 1.0, 3.0, 3.0, 3.0])
+    min_singular_value: float = 1.0e-3
+    adapt: bool = True
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+@dataclass
+class FilteredControllerConfig:
+    """NN controller with filtered backward-difference velocity (eqs. 118-131)."""
+
+    type: Literal["nn_filtered"] = "nn_filtered"
+    lam: Gain = field(default_factory=lambda: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0])
+    filter_cutoff_hz: Gain = 100.0
+    filter_order: int = 1
+    min_singular_value: float = 1.0e-3
+    adapt: bool = True
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+@dataclass
+class LagrangianControllerConfig:
+    """Model-based operational-space inverse dynamics (section 8, Khatib 1987)."""
+
+    type: Literal["lagrangian"] = "lagrangian"
+    Kp: Gain = field(default_factory=lambda: [900.0, 900.0, 900.0, 100.0, 100.0, 100.0])
+    Kv: Gain = field(default_factory=lambda: [60.0, 60.0, 60.0, 20.0, 20.0, 20.0])
+    filter_cutoff_hz: Gain = 20.0
+    filter_order: int = 2
+    min_singular_value: float = 1.0e-3
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+ControllerConfig = ObserverControllerConfig | FilteredControllerConfig | LagrangianControllerConfig
+_CONTROLLERS: dict[str, type] = {
+    "nn_observer": ObserverControllerConfig,
+    "nn_filtered": FilteredControllerConfig,
+    "lagrangian": LagrangianControllerConfig,
+}
 
 
 @dataclass
 class TermConfig:
     """Adaptation of one network (eqs. 71-78): gains F, G, bounds of eq. (61), optional scalings."""
 
-    F: float = 100.0
-    G: float = 1.0
-    W_bound: float = 1.0e4
-    V_bound: float = 1.0e3
+    F: Gain = 100.0
+    G: Gain = 1.0
+    W_bound: Gain = 1.0e4
+    V_bound: Gain = 1.0e3
     F_rows: list[float] | None = None
     F_cols: list[float] | None = None
-    kappa: float | None = None  # None: the shared networks.kappa
+    kappa: Gain | None = None  # None: the shared networks.kappa
 
 
 @dataclass
@@ -56,61 +198,47 @@ class NetworksConfig:
 
     hidden: int = 10
     slope: float = 1.0
-    init: str = "zero"
+    init: InitMode = "zero"
     init_scale: float = 0.1
     seed: int = 0
     task_velocity_scale: float = 0.25
     joint_velocity_scale: float = 0.5
-    kappa: float = 1.0e-3
-    bound_mode: str = "stop"
-    M: TermConfig = field(default_factory=lambda: TermConfig(F=100.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH),
-                                                             kappa=0.02))
-    B: TermConfig = field(default_factory=lambda: TermConfig(F=20.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH),
-                                                             kappa=0.02))
+    kappa: Gain = 1.0e-3
+    bound_mode: BoundMode = "stop"
+    M: TermConfig = field(
+        default_factory=lambda: TermConfig(F=100.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH), kappa=0.02)
+    )
+    B: TermConfig = field(
+        default_factory=lambda: TermConfig(F=20.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH), kappa=0.02)
+    )
     g: TermConfig = field(default_factory=lambda: TermConfig(F=8000.0, F_rows=list(ORI_TENTH)))
     tau: TermConfig = field(default_factory=lambda: TermConfig(F=8000.0, F_rows=list(ORI_TENTH)))
 
 
 @dataclass
-class ControllerConfig:
-    """Which controller and its feedback gains (unused keys of the other controllers are ignored)."""
-
-    type: str = "nn_observer"
-    lambda_1: Vec = field(default_factory=lambda: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0])
-    lambda_2: Vec = 60.0
-    l_D: Vec = 300.0
-    xdot_max: Vec = field(default_factory=lambda: [1.0, 1.0, 1.0, 3.0, 3.0, 3.0])
-    lam: Vec = 20.0
-    Kp: Vec = 400.0
-    Kv: Vec = 40.0
-    filter_cutoff_hz: float = 20.0
-    filter_order: int = 2
-    min_singular_value: float = 1.0e-3
-    adapt: bool = True
-    compile: bool = True
-
-
-@dataclass
 class PlantConfig:
-    """The simulated PUMA 560 (:class:`torch_nnosc.sim.PumaPlant`)."""
+    """The simulated arm (:class:`torch_nnosc.sim.Plant`)."""
 
     control_period: float = 1.0e-3
+    timestep: float | None = None  # physics step [s]; None: the model's
     friction: bool = True
     friction_smoothing: float = 0.01
     quantize: bool = True
     noise_std: float = 0.0
     payload_mass: float = 0.0
+    payload_at: float = 0.0
     seed: int = 0
+    threads: int | None = None  # MuJoCo batch threads (None: 1 below 64 robots, else all CPUs)
 
 
 @dataclass
 class TrajectoryConfig:
     """The desired path (:mod:`torch_nnosc.trajectory`); it starts at the home pose + center_offset."""
 
-    shape: str = "circle"
+    shape: TrajectoryShape = "circle"
     size: float = 0.075
     period: float = 2.0
-    plane: str = "xy"
+    plane: Plane = "xy"
     ramp: float = 1.0
     center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     displacement: list[float] = field(default_factory=lambda: [0.1, 0.0, 0.0])
@@ -132,29 +260,31 @@ class LoggingConfig:
 
     tensorboard: bool = True
     stride: int = 10
-    model_stride: int = 50
+    model_stride: int = 500
     progress: bool = True
 
 
 @dataclass
 class RunConfig:
-    """Where and how to compute: torch device and dtype of the controller, the divergence bound
-    [m] that stops a run, what to do with forward-Euler products >= 1, and the torch CPU threads
-    (set process-wide by :class:`~torch_nnosc.experiment.Experiment`; 1 is fastest for B = 1)."""
+    """Where and how to compute: torch device and dtype of the controller, the number of robots
+    simulated together, the divergence bound [m] that stops a robot, what to do with forward-Euler
+    products >= 1, and the torch CPU threads (1 is fastest for small batches)."""
 
     device: str = "cpu"
-    dtype: str = "float64"
+    dtype: DType = "float64"
+    batch_size: int = 1
     divergence_bound_m: float = 0.1
-    stability_policy: str = "raise"
+    stability_policy: StabilityPolicy = "raise"
     threads: int = 1
 
 
 @dataclass
 class ExperimentConfig:
-    """One experiment: a controller with its networks, the plant, the trajectory and the warm-up."""
+    """One experiment: a robot, a controller with its networks, the plant, the trajectory and the warm-up."""
 
     name: str = "nn_observer"
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    controller: ControllerConfig = field(default_factory=ObserverControllerConfig)
     networks: NetworksConfig = field(default_factory=NetworksConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
@@ -162,35 +292,152 @@ class ExperimentConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
-    def validate(self, source: str = "<config>") -> "ExperimentConfig":
+    def validate(self, source: str = "<config>") -> ExperimentConfig:
         _validate(self, source)
         return self
 
+    # --- the specs the controllers take ------------------------------------------------------
+    def network_spec(self) -> NetworkSpec:
+        n = self.networks
+        gains = {}
+        for term in ("M", "B", "g", "tau"):
+            tc: TermConfig = getattr(n, term)
+            B = self.run.batch_size
+            gains[term] = NetworkGains(
+                F=resolve_gain(tc.F, B, f"networks.{term}.F"),
+                G=resolve_gain(tc.G, B, f"networks.{term}.G"),
+                kappa=resolve_gain(n.kappa if tc.kappa is None else tc.kappa, B, f"networks.{term}.kappa"),
+                W_bound=resolve_gain(tc.W_bound, B, f"networks.{term}.W_bound"),
+                V_bound=resolve_gain(tc.V_bound, B, f"networks.{term}.V_bound"),
+                F_rows=tc.F_rows,
+                F_cols=tc.F_cols,
+            )
+        return NetworkSpec(
+            hidden=n.hidden,
+            slope=n.slope,
+            init=n.init,
+            init_scale=n.init_scale,
+            seed=n.seed,
+            task_velocity_scale=n.task_velocity_scale,
+            joint_velocity_scale=n.joint_velocity_scale,
+            bound_mode=n.bound_mode,
+            gains=gains,
+        )
+
+    def observer_gains(self) -> ObserverGains:
+        c, B = self.controller, self.run.batch_size
+        assert isinstance(c, ObserverControllerConfig)
+        return ObserverGains(
+            **{
+                k: resolve_gain(getattr(c, k), B, f"controller.{k}", 6)
+                for k in ("lambda_1", "lambda_2", "l_D", "xdot_max")
+            }
+        )
+
+    def filter_spec(self) -> FilterSpec:
+        c = self.controller
+        assert not isinstance(c, ObserverControllerConfig)
+        return FilterSpec(
+            cutoff_hz=resolve_gain(c.filter_cutoff_hz, self.run.batch_size, "controller.filter_cutoff_hz"),
+            order=c.filter_order,
+        )
+
+    def null_space_gains(self) -> NullSpaceGains:
+        ns, B = self.controller.null_space, self.run.batch_size
+        return NullSpaceGains(
+            Kp=resolve_gain(ns.Kp, B, "controller.null_space.Kp"),
+            Kv=resolve_gain(ns.Kv, B, "controller.null_space.Kv"),
+            filter=FilterSpec(
+                resolve_gain(ns.filter_cutoff_hz, B, "controller.null_space.filter_cutoff_hz"), ns.filter_order
+            ),
+        )
+
+    def filtered_gains(self) -> FilteredGains:
+        c = self.controller
+        assert isinstance(c, FilteredControllerConfig)
+        return FilteredGains(lam=resolve_gain(c.lam, self.run.batch_size, "controller.lam", 6))
+
+    def lagrangian_gains(self) -> LagrangianGains:
+        c = self.controller
+        assert isinstance(c, LagrangianControllerConfig)
+        B = self.run.batch_size
+        return LagrangianGains(
+            Kp=resolve_gain(c.Kp, B, "controller.Kp", 6), Kv=resolve_gain(c.Kv, B, "controller.Kv", 6)
+        )
+
+
+def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
+    """A config gain as what the specs take: the number or list as is, a :class:`PerRobot` as a
+    ``(B,)`` / ``(B, width)`` tensor."""
+    if not isinstance(value, PerRobot):
+        return value
+    if value.per_robot is not None:
+        if value.value is not None or value.spread is not None:
+            raise ConfigError(f"{name}: give per_robot, or value with spread, not both")
+        if len(value.per_robot) != batch:
+            raise ConfigError(f"{name}: per_robot has {len(value.per_robot)} values, run.batch_size is {batch}")
+        rows = [v if isinstance(v, list) else [v] * width for v in value.per_robot]
+        try:
+            return (
+                gain_tensor(rows, name, batch, width).squeeze(-1)
+                if width == 1
+                else gain_tensor(rows, name, batch, width)
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
+    if value.value is None or value.spread is None:
+        raise ConfigError(f"{name}: a per-robot gain needs per_robot, or value and spread")
+    base = gain_tensor(value.value, name, batch, width)
+    spread = math.log1p(value.spread)
+    gen = torch.Generator().manual_seed(value.seed)
+    factor = torch.exp((2 * torch.rand(batch, 1, generator=gen, dtype=torch.float64) - 1) * spread)
+    out = base * factor
+    return out.squeeze(-1) if width == 1 else out
+
 
 # --- conversion -------------------------------------------------------------------------------
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _fail(source: str, key: str, msg: str) -> ConfigError:
     return ConfigError(f"{source}: {key}: {msg}")
 
 
 def _convert(value: Any, tp, key: str, source: str, default: Any = None):
     origin = typing.get_origin(tp)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if isinstance(value, bool) or value not in allowed:
+            raise _fail(source, key, f"must be one of {', '.join(map(repr, allowed))}, got {_short(value)}")
+        return value
     if origin in (Union, types.UnionType):
         args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
+        if value is None:
+            if type(None) in args:
+                return None
+            raise _fail(source, key, "must not be null")
+        kinds = [a for a in args if a is not type(None)]
+        # pick the alternative by the value's kind, so the error says what was expected
+        for arg in kinds:
+            if (
+                (dataclasses.is_dataclass(arg) and isinstance(value, dict))
+                or (typing.get_origin(arg) is list and isinstance(value, list))
+                or (arg in (float, int) and isinstance(value, (int, float)) and not isinstance(value, bool))
+                or (arg is str and isinstance(value, str))
+            ):
                 return _convert(value, arg, key, source, default)
-            except ConfigError as exc:
-                errors.append(str(exc).split(": ", 2)[-1])
-        raise _fail(source, key, " or ".join(errors))
+        names = {float: "a number", int: "an integer", str: "a string"}
+        wanted = " or ".join(names.get(a, "a list" if typing.get_origin(a) is list else "a mapping") for a in kinds)
+        raise _fail(source, key, f"expected {wanted}, got {type(value).__name__} {_short(value)}")
     if origin is list:
         (item,) = typing.get_args(tp)
         if not isinstance(value, list):
-            raise _fail(source, key, f"expected a list, got {type(value).__name__} {value!r}")
+            raise _fail(source, key, f"expected a list, got {type(value).__name__} {_short(value)}")
         return [_convert(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
@@ -199,19 +446,24 @@ def _convert(value: Any, tp, key: str, source: str, default: Any = None):
         return _from_dict(tp, value, source, key + ".", default if isinstance(default, tp) else None)
     if tp is bool:
         if not isinstance(value, bool):
-            raise _fail(source, key, f"expected true or false, got {value!r}")
+            raise _fail(source, key, f"expected true or false, got {_short(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(source, key, f"expected an integer, got {value!r}")
+            raise _fail(source, key, f"expected an integer, got {_short(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _fail(source, key, f"expected a number, got {value!r}")
+            hint = ""
+            if isinstance(value, str) and _looks_numeric(value):
+                hint = " (YAML 1.1 reads 1.0e6 as text: write 1.0e+6)"
+            raise _fail(source, key, f"expected a number, got {_short(value)}{hint}")
+        if not math.isfinite(value):
+            raise _fail(source, key, f"must be finite, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise _fail(source, key, f"expected a string, got {value!r}")
+            raise _fail(source, key, f"expected a string, got {_short(value)}")
         return value
     raise TypeError(f"unsupported config type {tp!r}")  # a bug in this module, not in the file
 
@@ -221,16 +473,40 @@ def _from_dict(cls, data: dict, source: str, prefix: str = "", default=None):
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = [k for k in data if k not in names]
     if unknown:
-        raise ConfigError(f"{source}: unknown key '{prefix}{unknown[0]}' (known keys of "
-                          f"{prefix.rstrip('.') or 'the top level'}: {', '.join(names)})")
+        raise ConfigError(
+            f"{source}: unknown key '{prefix}{_short(unknown[0], quote=False)}' "
+            f"(known keys of {prefix.rstrip('.') or 'the top level'}: {', '.join(names)})"
+        )
     default = cls() if default is None else default
     kwargs = {}
     for name in names:
-        if name in data:
+        if name == "controller" and cls is ExperimentConfig:
+            kwargs[name] = _controller(data.get(name, {}), source, getattr(default, name))
+        elif name in data:
             kwargs[name] = _convert(data[name], hints[name], prefix + name, source, getattr(default, name))
         else:
             kwargs[name] = copy.deepcopy(getattr(default, name))
     return cls(**kwargs)
+
+
+def _controller(data: Any, source: str, default) -> ControllerConfig:
+    """The tagged union: ``type`` picks the dataclass; another controller's key is named as such."""
+    if not isinstance(data, dict):
+        raise _fail(source, "controller", f"expected a mapping, got {type(data).__name__}")
+    kind = data.get("type", default.type)
+    if kind not in _CONTROLLERS:
+        raise _fail(source, "controller.type", f"must be one of {', '.join(map(repr, PRESETS))}, got {_short(kind)}")
+    cls = _CONTROLLERS[kind]
+    own = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in own:
+            owners = [k for k, c in _CONTROLLERS.items() if key in {f.name for f in dataclasses.fields(c)}]
+            if owners:
+                raise ConfigError(
+                    f"{source}: controller.{key} belongs to the {' and '.join(map(repr, owners))} "
+                    f"controller, not {kind!r} (keys of {kind!r}: {', '.join(sorted(own))})"
+                )
+    return _from_dict(cls, data, source, "controller.", default if isinstance(default, cls) else None)
 
 
 def config_from_dict(data: dict | None, source: str = "<dict>") -> ExperimentConfig:
@@ -247,33 +523,67 @@ def config_to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def preset_path(name: str) -> Path:
-    """Path of a bundled preset (``nn_observer``, ``nn_filtered``, ``lagrangian``)."""
-    return Path(str(resources.files("torch_nnosc.configs") / f"{name}.yaml"))
+def preset_path(name: str, robot: str = "puma560") -> Path:
+    """Path of a bundled preset: ``configs/<robot>/<name>.yaml`` (``name`` a controller type)."""
+    return Path(str(resources.files("torch_nnosc.configs") / robot / f"{name}.yaml"))
 
 
-def _read_yaml(path: Path) -> dict:
+# --- strict YAML -------------------------------------------------------------------------------
+class _StrictLoader(yaml.SafeLoader):
+    """Safe YAML without aliases (no billion-laughs expansion) and without duplicate keys."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not allowed in a config", event.start_mark
+            )
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {_short(key)}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def _yaml_error(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{where}{str(problem)[:_MAX_TEXT]}"
+
+
+def read_yaml(path: Path, what: str = "config file") -> Any:
+    """Parse a YAML file strictly; a syntax error names the file and the line in one line."""
     try:
         text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config file ({exc.strerror})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({getattr(exc, 'strerror', None) or exc})") from None
+    if not text.strip():
+        raise ConfigError(f"{path}: the {what} is empty")
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+        raise ConfigError(f"{path}: not valid YAML ({_yaml_error(exc)})") from None
 
 
 def apply_overrides(data: dict, overrides: list[str] | None, source: str = "--set") -> dict:
     """Apply ``KEY=VALUE`` overrides (dotted keys, YAML values) to a raw mapping, in place."""
     for item in overrides or []:
         if "=" not in item:
-            raise ConfigError(f"{source}: expected KEY=VALUE, got {item!r}")
+            raise ConfigError(f"{source}: expected KEY=VALUE, got {_short(item)}")
         key, text = item.split("=", 1)
         key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"{source}: empty key in {_short(item)}")
         try:
-            value = yaml.safe_load(text)
+            value = yaml.load(text, Loader=_StrictLoader) if text.strip() else None  # noqa: S506
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{source}: {key}: cannot parse value {text!r} ({exc})") from None
+            raise ConfigError(f"{source}: {key}: cannot parse value {_short(text)} ({_yaml_error(exc)})") from None
         node = data
         parts = key.split(".")
         for part in parts[:-1]:
@@ -285,130 +595,190 @@ def apply_overrides(data: dict, overrides: list[str] | None, source: str = "--se
     return data
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Load a YAML config (a file path or a preset name; ``None``: the defaults) with overrides."""
+def _preset_file(name: str, robot: str) -> Path | None:
+    """The preset ``name`` (a controller type, or ``robot/type``) of ``robot``; a robot of the
+    user's own (a model path) starts from the PUMA 560's presets."""
+    if "/" in name and name.split("/", 1)[0] in ROBOTS:
+        robot, name = name.split("/", 1)
+    if robot not in ROBOTS:
+        robot = "puma560"
+    if name in PRESETS:
+        path = preset_path(name, robot)
+        return path if path.is_file() else None
+    return None
+
+
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, robot: str | None = None
+) -> ExperimentConfig:
+    """Load a YAML config (a file, or a preset: a controller type, optionally ``robot/type``) with
+    overrides; ``robot`` picks the robot (and, for a preset name, that robot's preset)."""
+    robot_name = robot or "puma560"
     if path is None:
         data, source = {}, "<defaults>"
+        if robot is not None and robot in ROBOTS and _preset_file("nn_observer", robot) is not None:
+            data, source = read_yaml(_preset_file("nn_observer", robot)), str(_preset_file("nn_observer", robot))
     else:
         p = Path(path)
-        if not p.is_file() and str(path) in PRESETS:
-            p = preset_path(str(path))
-        if not p.is_file():
-            raise ConfigError(f"config file not found: {path} (presets: {', '.join(PRESETS)})")
-        data, source = _read_yaml(p), str(p)
-        if data is None:
-            data = {}
+        preset = None if p.is_file() else _preset_file(str(path), robot_name)
+        if preset is not None:
+            p = preset
+        elif not p.is_file():
+            raise ConfigError(
+                f"config file not found: {_short(path, quote=False)} (presets: {', '.join(PRESETS)}, "
+                f"for the robots {', '.join(ROBOTS)})"
+            )
+        data, source = read_yaml(p), str(p)
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: the top level must be a mapping of keys")
-    data = apply_overrides(copy.deepcopy(data), overrides)
+        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(data).__name__}")
+    data = copy.deepcopy(data)
+    if robot is not None:
+        section = data.setdefault("robot", {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"{source}: robot: expected a mapping")
+        section["model"] = robot
+    data = apply_overrides(data, overrides)
     if overrides:
-        source = f"{source} with --set {' '.join(overrides)}"
+        source = f"{source} with --set {_short(' '.join(overrides), quote=False)}"
     return config_from_dict(data, source)
 
 
 # --- validation -------------------------------------------------------------------------------
+def _gain_values(value) -> list[float]:
+    if isinstance(value, PerRobot):
+        out = []
+        for v in (value.per_robot or []) + ([value.value] if value.value is not None else []):
+            out.extend(v if isinstance(v, list) else [v])
+        return out
+    return value if isinstance(value, list) else [value]
+
+
 def _positive(source, key, value, allow_zero=False):
-    values = value if isinstance(value, list) else [value]
-    for v in values:
+    for v in _gain_values(value):
         if not (v >= 0 if allow_zero else v > 0):
-            raise _fail(source, key, f"must be {'non-negative' if allow_zero else 'positive'}, got {value!r}")
+            raise _fail(source, key, f"must be {'non-negative' if allow_zero else 'positive'}, got {_short(value)}")
 
 
 def _vec6(source, key, value):
-    if isinstance(value, list) and len(value) != 6:
-        raise _fail(source, key, f"needs one value or six [x, y, z, rx, ry, rz], got {len(value)}")
+    values = value.per_robot if isinstance(value, PerRobot) and value.per_robot else [value]
+    for v in values:
+        if isinstance(v, list) and len(v) != 6:
+            raise _fail(source, key, f"needs one value or six [x, y, z, rx, ry, rz], got {len(v)}")
     _positive(source, key, value)
 
 
-def _choice(source, key, value, choices):
-    if value not in choices:
-        raise _fail(source, key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+def _at_least(source, key, value, minimum, maximum=None):
+    if value < minimum or (maximum is not None and value > maximum):
+        upper = f" and <= {maximum}" if maximum is not None else ""
+        raise _fail(source, key, f"must be >= {minimum}{upper}, got {value}")
+
+
+_MAX_HIDDEN = 4096
+_MAX_BATCH = 1 << 20
+_MAX_WEIGHT_BYTES = 8 << 30
 
 
 def _validate(cfg: ExperimentConfig, source: str) -> None:
     c, n, p, t, w, lg, r = cfg.controller, cfg.networks, cfg.plant, cfg.trajectory, cfg.warmup, cfg.logging, cfg.run
-    _choice(source, "controller.type", c.type, CONTROLLER_TYPES)
-    for name in ("lambda_1", "lambda_2", "l_D", "xdot_max", "lam", "Kp", "Kv"):
-        _vec6(source, f"controller.{name}", getattr(c, name))
-    _positive(source, "controller.filter_cutoff_hz", c.filter_cutoff_hz)
-    if not c.filter_cutoff_hz < 0.5 / p.control_period:
-        raise _fail(source, "controller.filter_cutoff_hz", f"must be below the Nyquist frequency "
-                                                           f"{0.5 / p.control_period:g} Hz")
-    _choice(source, "controller.filter_order", c.filter_order, (1, 2, 3))
+    if not cfg.name or "/" in cfg.name or cfg.name in (".", ".."):
+        raise _fail(source, "name", f"must be a plain folder name, got {_short(cfg.name)}")
+    for key in ("lambda_1", "lambda_2", "l_D", "xdot_max", "lam", "Kp", "Kv"):
+        if hasattr(c, key):
+            _vec6(source, f"controller.{key}", getattr(c, key))
+    if hasattr(c, "filter_cutoff_hz"):
+        _positive(source, "controller.filter_cutoff_hz", c.filter_cutoff_hz)
+        if max(_gain_values(c.filter_cutoff_hz)) >= 0.5 / p.control_period:
+            raise _fail(
+                source,
+                "controller.filter_cutoff_hz",
+                f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz",
+            )
+        if c.filter_order not in (1, 2, 3):
+            raise _fail(source, "controller.filter_order", f"must be 1, 2 or 3, got {c.filter_order}")
+    ns = c.null_space
+    for key in ("Kp", "Kv"):
+        _positive(source, f"controller.null_space.{key}", getattr(ns, key), allow_zero=True)
+    _positive(source, "controller.null_space.filter_cutoff_hz", ns.filter_cutoff_hz)
+    if ns.filter_order not in (1, 2, 3):
+        raise _fail(source, "controller.null_space.filter_order", f"must be 1, 2 or 3, got {ns.filter_order}")
     _positive(source, "controller.min_singular_value", c.min_singular_value)
-    for name in ("hidden",):
-        if n.hidden < 1:
-            raise _fail(source, "networks.hidden", f"must be >= 1, got {n.hidden}")
-    for name in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale", "kappa"):
-        _positive(source, f"networks.{name}", getattr(n, name))
-    _choice(source, "networks.init", n.init, ("zero", "random"))
-    _choice(source, "networks.bound_mode", n.bound_mode, ("stop", "projection"))
+    _at_least(source, "networks.hidden", n.hidden, 1, _MAX_HIDDEN)
+    _at_least(source, "networks.seed", n.seed, 0)
+    for key in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale", "kappa"):
+        _positive(source, f"networks.{key}", getattr(n, key))
     for term in ("M", "B", "g", "tau"):
         tc: TermConfig = getattr(n, term)
-        for name in ("F", "G", "W_bound", "V_bound"):
-            _positive(source, f"networks.{term}.{name}", getattr(tc, name))
+        for key in ("F", "G", "W_bound", "V_bound"):
+            _positive(source, f"networks.{term}.{key}", getattr(tc, key))
         if tc.kappa is not None:
             _positive(source, f"networks.{term}.kappa", tc.kappa)
-        for name in ("F_rows", "F_cols"):
-            v = getattr(tc, name)
+        for key in ("F_rows", "F_cols"):
+            v = getattr(tc, key)
             if v is not None:
                 if len(v) != 6:
-                    raise _fail(source, f"networks.{term}.{name}", f"needs six values, got {len(v)}")
-                _positive(source, f"networks.{term}.{name}", v)
+                    raise _fail(source, f"networks.{term}.{key}", f"needs six values, got {len(v)}")
+                _positive(source, f"networks.{term}.{key}", v)
         if tc.F_cols is not None and term in ("g", "tau"):
             raise _fail(source, f"networks.{term}.F_cols", "applies to the matrix networks M and B only")
     _positive(source, "plant.control_period", p.control_period)
-    _positive(source, "plant.friction_smoothing", p.friction_smoothing, allow_zero=True)
-    _positive(source, "plant.noise_std", p.noise_std, allow_zero=True)
-    _positive(source, "plant.payload_mass", p.payload_mass, allow_zero=True)
-    _choice(source, "trajectory.shape", t.shape, ("circle", "figure_eight", "point_to_point"))
-    _choice(source, "trajectory.plane", t.plane, ("xy", "xz", "yz"))
-    for name in ("size", "period", "check_dt"):
-        _positive(source, f"trajectory.{name}", getattr(t, name))
+    if p.timestep is not None:
+        _positive(source, "plant.timestep", p.timestep)
+    for key in ("friction_smoothing", "noise_std", "payload_mass", "payload_at"):
+        _positive(source, f"plant.{key}", getattr(p, key), allow_zero=True)
+    _at_least(source, "plant.seed", p.seed, 0)
+    if p.threads is not None:
+        _at_least(source, "plant.threads", p.threads, 0, 1024)
+    for key in ("size", "period", "check_dt"):
+        _positive(source, f"trajectory.{key}", getattr(t, key))
     _positive(source, "trajectory.ramp", t.ramp, allow_zero=True)
-    for name in ("center_offset", "displacement"):
-        if len(getattr(t, name)) != 3:
-            raise _fail(source, f"trajectory.{name}", "needs three values [x, y, z] in metres")
-    if w.passes < 0:
-        raise _fail(source, "warmup.passes", f"must be >= 0, got {w.passes}")
+    for key in ("center_offset", "displacement"):
+        if len(getattr(t, key)) != 3:
+            raise _fail(source, f"trajectory.{key}", "needs three values [x, y, z] in metres")
+    _at_least(source, "warmup.passes", w.passes, 0, 100_000)
     _positive(source, "warmup.seconds", w.seconds)
-    if lg.stride < 1 or lg.model_stride < 0:
-        raise _fail(source, "logging.stride", "must be >= 1 (model_stride >= 0, 0 turns it off)")
-    _choice(source, "run.dtype", r.dtype, ("float32", "float64"))
-    _choice(source, "run.stability_policy", r.stability_policy, ("raise", "warn", "ignore"))
+    if w.seconds < 10 * p.control_period:
+        raise _fail(
+            source,
+            "warmup.seconds",
+            f"{w.seconds:g} s is too short to measure: at least ten control periods ({10 * p.control_period:g} s)",
+        )
+    if w.seconds > 1e6:
+        raise _fail(source, "warmup.seconds", f"must be <= 1e6 s, got {w.seconds:g}")
+    _at_least(source, "logging.stride", lg.stride, 1)
+    _at_least(source, "logging.model_stride", lg.model_stride, 0)
+    _at_least(source, "run.batch_size", r.batch_size, 1, _MAX_BATCH)
+    _at_least(source, "run.threads", r.threads, 1, 1024)
     _positive(source, "run.divergence_bound_m", r.divergence_bound_m)
-    if r.threads < 1:
-        raise _fail(source, "run.threads", f"must be >= 1, got {r.threads}")
-    _check_stability(cfg, source)
-
-
-def _max(v) -> float:
-    return max(v) if isinstance(v, list) else float(v)
-
-
-def stability_products(cfg: ExperimentConfig) -> dict[str, float]:
-    """The forward-Euler products of a configuration (see :func:`torch_nnosc.laws.euler_stability_products`)."""
-    dt = cfg.plant.control_period
-    out = {}
-    if cfg.controller.type != "lagrangian":
-        for term in ("M", "B", "g", "tau"):
-            tc: TermConfig = getattr(cfg.networks, term)
-            kappa = cfg.networks.kappa if tc.kappa is None else tc.kappa
-            scale = _max(tc.F_rows or [1.0]) * _max(tc.F_cols or [1.0])
-            out[f"dt*F*kappa[{term}]"] = dt * tc.F * scale * kappa
-            out[f"dt*G*kappa[{term}]"] = dt * tc.G * kappa
-    if cfg.controller.type == "nn_observer":
-        l_D, lam2 = cfg.controller.l_D, cfg.controller.lambda_2
-        l_D = l_D if isinstance(l_D, list) else [l_D] * 6
-        lam2 = lam2 if isinstance(lam2, list) else [lam2] * 6
-        out["dt*(lD+Lambda2)"] = dt * max(a + b for a, b in zip(l_D, lam2))
-    return out
-
-
-def _check_stability(cfg: ExperimentConfig, source: str) -> None:
-    from .laws import check_euler_stability
-
+    _check_device(source, r.device)
+    weight_bytes = r.batch_size * n.hidden * 8 * (4 * 13 + 2 * 12 + 2 * 36 + 2 * 6 + 12)  # ~W and V of all four
+    if weight_bytes > _MAX_WEIGHT_BYTES:
+        raise _fail(
+            source,
+            "networks.hidden",
+            f"{n.hidden} hidden nodes for {r.batch_size} robots need about {weight_bytes / 2**30:.0f} GiB of weights",
+        )
     try:
-        check_euler_stability(stability_products(cfg), policy=cfg.run.stability_policy)
+        products = stability_products(
+            p.control_period,
+            cfg.network_spec() if c.type != "lagrangian" else None,
+            cfg.observer_gains() if c.type == "nn_observer" else None,
+            r.batch_size,
+        )
+        check_stability(products, r.stability_policy)
+    except StabilityError as exc:
+        raise StabilityError(f"{source}: {exc}") from None
     except ConfigError as exc:
-        raise type(exc)(f"{source}: {exc}") from None
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _check_device(source: str, device: str) -> None:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise _fail(source, "run.device", f"not a torch device: {_short(device)}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise _fail(source, "run.device", f"{device!r}: no CUDA device is available here")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise _fail(source, "run.device", f"{device!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    if dev.type not in ("cpu", "cuda"):
+        raise _fail(source, "run.device", f"{device!r}: torch_nnosc runs on 'cpu' or 'cuda'")

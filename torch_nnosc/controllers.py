@@ -9,72 +9,386 @@ All three share one call shape and see only what an encoder-only robot gives:
 None of them receives the plant's true velocity, its friction or its payload. The NN
 controllers adapt their weights every call while ``controller.adapt`` is true (default).
 
-Per call, :meth:`~TaskSpaceController.forward` checks the inputs (shapes, finiteness) and runs
-the strict tensor kernel ``step_tensor`` under ``torch.no_grad()``; with ``compile=True`` the kernel
-goes through ``torch.compile`` (one-off compilation, then several times faster per call on CPU).
-The kernel has no data-dependent Python branches: a Jacobian near a singularity is solved with
-damping inside it and reported afterwards as :class:`~torch_nnosc.errors.SingularityError`.
-:attr:`~TaskSpaceController.last` keeps the step's signals for logging and tests.
+Each call runs one pure *step function* of tensors — state and gains in, torques, new state and
+signals out — and then commits the new state. Before committing, ``forward`` checks the step's
+flags: a non-finite reading raises :class:`~torch_nnosc.errors.NonFiniteError`, a Jacobian near a
+singularity :class:`~torch_nnosc.errors.SingularityError`, a non-finite torque or state
+:class:`~torch_nnosc.errors.NonFiniteError` — and in every case the weights and the observer are
+left as they were. With ``compile=True`` the step is compiled ahead of time (AOTInductor, see
+:mod:`torch_nnosc._kernel`); eagerly it computes the same. :attr:`~TaskSpaceController.last`
+keeps the step's signals for logging and tests.
+
+Every gain may differ per robot (a leading batch dimension, see :mod:`torch_nnosc.specs`).
+
+Redundant arms (n > 6): where the paper writes ``J⁻¹`` the NN controllers use the damped
+pseudo-inverse ``J⁺`` and add a posture term ``(I − J⁺J) τ₀`` with ``τ₀ = Kp (q_home − q) − Kv q̇_f``
+on filtered joint velocity — the *kinematic* null-space projector, since their model is unknown.
+The Lagrangian baseline knows M(q) and uses the dynamically consistent one, ``I − Jᵀ J̄ᵀ`` with
+``J̄ = M⁻¹ Jᵀ Mx`` (Khatib 1987).
 """
 
 from __future__ import annotations
 
-import warnings
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import nn
 
-from ._checks import as_batch
+from ._checks import as_batch, finite_number, gain_tensor, positive_int
+from ._kernel import Kernel
+from .choices import ControllerType
 from .dynamics import RigidBodyDynamics
-from .errors import ConfigError, NNOSCError, ShapeError
-from .filters import BackwardDifferenceFilter
-from .kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error, raise_if_singular, solve_tensor
-from .laws import (AdaptationGains, filtered_laws_eq124_131, integrate_weights_,
-                   observer_laws_eq71_78)
-from .networks import TermNetworks, TermOutputs
-from .observer import VelocityObserver
-from .robot import RobotDescription, puma560
-from .trajectory import TaskTarget
+from .errors import NNOSCError, NonFiniteError, ShapeError, SingularityError
+from .filters import BackwardDifferenceFilter, filter_step
+from .kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
+from .laws import AdaptationGains, euler_step, filtered_laws_eq124_131, observer_laws_eq71_78
+from .linalg import jacobian_inverse_tensor, spd_inverse
+from .networks import NETWORKS, TermNetworks, TermOutputs, network_forward, network_inputs
+from .observer import (
+    VelocityObserver,
+    joint_velocity_eq112,
+    observer_advance_eq32,
+    observer_initialise,
+    observer_velocity_eq31,
+)
+from .robot import RobotDescription, load_robot
+from .specs import FilteredGains, FilterSpec, LagrangianGains, NetworkSpec, NullSpaceGains, ObserverGains
+from .targets import TaskTarget
 
 __all__ = ["TaskSpaceController", "NNObserverController", "NNFilteredController", "LagrangianController"]
 
-
-def _diag6(value, name: str, dtype, device) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=dtype, device=device)
-    if t.ndim == 0:
-        t = t.expand(6)
-    if t.shape != (6,):
-        raise ConfigError(f"{name} must be a scalar or 6 numbers, got shape {tuple(t.shape)}")
-    if not bool((t > 0).all()):
-        raise ConfigError(f"{name} must be positive, got {t.tolist()}")
-    return t.clone()
+_NET_GAINS = ("F", "G", "kappa", "W_bound", "V_bound")
+_FLAG_INPUT, _FLAG_SINGULAR, _FLAG_OUTPUT = 1, 2, 4
 
 
+@dataclass(frozen=True)
+class _Static:
+    """What a step function depends on besides its tensors: baked into a compiled kernel."""
+
+    kind: str
+    n: int
+    dt: float
+    min_singular_value: float
+    damping: float  # λ of J⁺ (0 for a square arm)
+    redundant: bool
+    adapt: bool = True
+    slope: float = 1.0
+    task_velocity_scale: float = 0.25
+    joint_velocity_scale: float = 0.5
+    bound_mode: str = "stop"
+
+
+# --- the step functions (pure) --------------------------------------------------------------------
+def _flags(sigma, eps, inputs, outputs) -> torch.Tensor:
+    """``(B,)`` int: 1 non-finite input, 2 ``σ̲ < ε``, 4 non-finite output (bits combined)."""
+
+    def finite(tensors):
+        ok = None
+        for t in tensors:
+            row = torch.isfinite(t.reshape(t.shape[0], -1)).all(dim=1)
+            ok = row if ok is None else ok & row
+        return ok
+
+    B = sigma.shape[0]
+    bad_in = (~finite(inputs)).expand(B).to(torch.int32)
+    return (
+        bad_in * _FLAG_INPUT
+        + (sigma < eps).to(torch.int32) * _FLAG_SINGULAR
+        + (~finite(outputs)).to(torch.int32) * _FLAG_OUTPUT
+    )
+
+
+def _null_space_torque(J, J_inv, q, qd_f, Kp, Kv, q_home):
+    """Kinematic null-space posture torque ``(I − J⁺J)(Kp (q_home − q) − Kv q̇_f) (B, n)``."""
+    tau0 = Kp * (q_home - q) - Kv * qd_f
+    return tau0 - (J_inv @ (J @ tau0.unsqueeze(-1))).squeeze(-1)  # I − J⁺J = I − Jᵀ J⁺ᵀ (symmetric)
+
+
+def _networks_and_laws(
+    c: _Static, state: dict, params: dict, q, x0_dot, qhat_dot, s, F_star, xr_dot, laws
+) -> tuple[torch.Tensor, dict, dict]:
+    """Eq. (17)'s estimates, ``F``, and (when adapting) the eight updated weights."""
+    z = network_inputs(q, x0_dot, qhat_dot, c.task_velocity_scale, c.joint_velocity_scale)
+    outs = {t: network_forward(state[f"W_{t}"], state[f"V_{t}"], z[t], c.slope) for t in NETWORKS}
+    F = (
+        (outs["M"].u @ F_star.unsqueeze(-1)).squeeze(-1)
+        + (outs["B"].u @ xr_dot.unsqueeze(-1)).squeeze(-1)
+        + outs["g"].u
+        + outs["tau"].u
+    )  # (17) / (118)
+    new = {}
+    if c.adapt:
+        weights = {t: (state[f"W_{t}"], state[f"V_{t}"]) for t in NETWORKS}
+        gains = {t: {k: params[f"{k}_{t}"] for k in _NET_GAINS} for t in NETWORKS}
+        rates = laws(outs, weights, gains, s, F_star, xr_dot)
+        for t, (W_dot, V_dot) in rates.items():
+            new[f"W_{t}"] = euler_step(state[f"W_{t}"], W_dot, c.dt, params[f"W_bound_{t}"], c.bound_mode)
+            new[f"V_{t}"] = euler_step(state[f"V_{t}"], V_dot, c.dt, params[f"V_bound_{t}"], c.bound_mode)
+    else:
+        new.update({k: state[k] for t in NETWORKS for k in (f"W_{t}", f"V_{t}")})
+    return F, new, {"M_hat": outs["M"].u, "B_hat": outs["B"].u, "g_hat": outs["g"].u, "tau_hat": outs["tau"].u}
+
+
+def _observer_step(kin: Kinematics, c: _Static, q, pd, Rd, vd, ad, state: dict, params: dict):
+    """Eqs. (17)-(22), (31)-(32), (71)-(78), (112)-(117): see :class:`NNObserverController`."""
+    B = q.shape[0]
+    L1, L2, lD, xM = params["lambda_1"], params["lambda_2"], params["l_D"], params["xdot_max"]
+    z, q_hat = observer_initialise(state["z"], state["q_hat"], state["obs_init"], q)
+    T = kin.transforms_tensor(torch.cat([q, q_hat]))  # one forward-kinematics pass for q and q̂
+    p, R = kin.pose_from_transforms(T[:, :B])
+    p_hat, R_hat = kin.pose_from_transforms(T[:, B:])
+    J = kin.jacobian_from_transforms(T[:, :B])
+    x_tilde = pose_error(p, R, p_hat, R_hat)  # (113)-(117): x − x̂
+    xhat_dot = observer_velocity_eq31(z, x_tilde, lD, L2, xM)  # (31)
+    e_hat = pose_error(pd, Rd, p_hat, R_hat)  # xd − x̂
+    xr_dot = vd + L1 * e_hat  # (18)
+    x0_dot = xhat_dot - L2 * x_tilde  # (19)
+    xr_ddot = ad + L1 * (vd - xhat_dot)  # (21)
+    s = xr_dot - x0_dot  # (22): r1 + r2
+    F_star = xr_ddot + L1 * s  # (20)
+    J_inv, sigma = jacobian_inverse_tensor(J, c.damping)
+    null_rate = lD.min(dim=-1).values if c.redundant else None
+    qhat_dot = joint_velocity_eq112(J, J_inv, xhat_dot, q, q_hat, null_rate)  # (112)
+    F, new, terms = _networks_and_laws(c, state, params, q, x0_dot, qhat_dot, s, F_star, xr_dot, observer_laws_eq71_78)
+    tau = (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)  # τ = Jᵀ F
+    if c.redundant:
+        qd_f, *filt = filter_step(q, state["ns_q_prev"], state["ns_stages"], state["ns_init"], params["ns_alpha"], c.dt)
+        tau = tau + _null_space_torque(J, J_inv, q, qd_f, params["ns_Kp"], params["ns_Kv"], params["q_home"])
+        new.update(ns_q_prev=filt[0], ns_stages=filt[1], ns_init=filt[2])
+    new["z"], new["q_hat"] = observer_advance_eq32(z, q_hat, xr_ddot, x_tilde, qhat_dot, lD, L2, c.dt)  # (32), (112)
+    new["obs_init"] = torch.ones_like(state["obs_init"])
+    signals = {
+        "s": s,
+        "F": F,
+        "F_star": F_star,
+        "x_tilde": x_tilde,
+        "xhat_dot": xhat_dot,
+        "xr_dot": xr_dot,
+        "x0_dot": x0_dot,
+        "qhat_dot": qhat_dot,
+        "J": J,
+        "p": p,
+        "R": R,
+        **terms,
+        "sigma": sigma,
+    }
+    return tau, new, signals, [q, pd, Rd, vd, ad]
+
+
+def _filtered_step(kin: Kinematics, c: _Static, q, pd, Rd, vd, ad, state: dict, params: dict):
+    """Eqs. (118)-(131): see :class:`NNFilteredController`."""
+    L = params["lam"]
+    qd, *filt = filter_step(q, state["q_prev"], state["stages"], state["filter_init"], params["alpha"], c.dt)
+    T = kin.transforms_tensor(q)
+    p, R = kin.pose_from_transforms(T)
+    J = kin.jacobian_from_transforms(T)
+    xhat_dot = (J @ qd.unsqueeze(-1)).squeeze(-1)  # x̂̇ = J q̂̇
+    e = pose_error(pd, Rd, p, R)
+    xr_dot = vd + L * e  # (119)
+    xr_ddot = ad + L * (vd - xhat_dot)  # (121)
+    r = xr_dot - xhat_dot  # (122)
+    F_star = xr_ddot + L * r  # (120)
+    J_inv, sigma = jacobian_inverse_tensor(J, c.damping)
+    F, new, terms = _networks_and_laws(c, state, params, q, xhat_dot, qd, r, F_star, xr_dot, filtered_laws_eq124_131)
+    tau = (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)  # (118)
+    if c.redundant:
+        tau = tau + _null_space_torque(J, J_inv, q, qd, params["ns_Kp"], params["ns_Kv"], params["q_home"])
+    new.update(q_prev=filt[0], stages=filt[1], filter_init=filt[2])
+    signals = {
+        "s": r,
+        "F": F,
+        "F_star": F_star,
+        "xhat_dot": xhat_dot,
+        "xr_dot": xr_dot,
+        "qhat_dot": qd,
+        "J": J,
+        "p": p,
+        "R": R,
+        **terms,
+        "sigma": sigma,
+    }
+    return tau, new, signals, [q, pd, Rd, vd, ad]
+
+
+def _lagrangian_step(kin: Kinematics, dyn: RigidBodyDynamics, c: _Static, q, pd, Rd, vd, ad, state: dict, params: dict):
+    """Model-based operational-space inverse dynamics: see :class:`LagrangianController`."""
+    qd, *filt = filter_step(q, state["q_prev"], state["stages"], state["filter_init"], params["alpha"], c.dt)
+    T = kin.transforms_tensor(q)
+    p, R = kin.pose_from_transforms(T)
+    J = kin.jacobian_from_transforms(T)
+    xd = (J @ qd.unsqueeze(-1)).squeeze(-1)
+    e = pose_error(pd, Rd, p, R)
+    a_star = ad + params["Kv"] * (vd - xd) + params["Kp"] * e
+    Jdot_qd = (jacobian_dot_from_jacobian(J, qd) @ qd.unsqueeze(-1)).squeeze(-1)
+    J_inv, sigma = jacobian_inverse_tensor(J, 0.0)
+    if not c.redundant:  # τ = M J⁻¹ (a* − J̇ q̂̇) + B q̂̇ + g, the joint form of Jᵀ F (Jᵀ J⁻ᵀ = I)
+        qdd = (J_inv @ (a_star - Jdot_qd).unsqueeze(-1)).squeeze(-1)
+        tau = dyn.rnea_tensor(q, qd, qdd, gravity=True)
+    else:  # τ = Jᵀ Mx (a* − J̇ q̇) + B q̇ + g + (I − Jᵀ J̄ᵀ) τ₀
+        M = dyn.mass_matrix_tensor(q)
+        M_inv_JT = spd_inverse(M) @ J.transpose(-1, -2)
+        Mx = spd_inverse(J @ M_inv_JT)
+        F = (Mx @ (a_star - Jdot_qd).unsqueeze(-1)).squeeze(-1)
+        tau0 = params["ns_Kp"] * (params["q_home"] - q) - params["ns_Kv"] * qd
+        J_bar_T = Mx @ M_inv_JT.transpose(-1, -2)  # J̄ᵀ = Mx J M⁻¹
+        tau = (
+            (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)
+            + dyn.rnea_tensor(q, qd, torch.zeros_like(q))
+            + tau0
+            - (J.transpose(-1, -2) @ (J_bar_T @ tau0.unsqueeze(-1))).squeeze(-1)
+        )
+    new = {"q_prev": filt[0], "stages": filt[1], "filter_init": filt[2]}
+    signals = {"xhat_dot": xd, "qhat_dot": qd, "J": J, "p": p, "R": R, "e": e, "sigma": sigma}
+    return tau, new, signals, [q, pd, Rd, vd, ad]
+
+
+class _StepModule(nn.Module):
+    """The exportable form of a step: ``forward(q, pd, Rd, vd, ad, *state, *params)`` returns
+    ``(tau, *new_state, *signals, flags)`` in the orders of the controller's name lists."""
+
+    def __init__(self, fn, static: _Static, modules: dict[str, nn.Module], state_names, param_names, signal_names):
+        super().__init__()
+        self.fn, self.static = fn, static
+        self.parts = nn.ModuleDict(modules)
+        self.state_names, self.param_names, self.signal_names = state_names, param_names, signal_names
+
+    def forward(self, q, pd, Rd, vd, ad, *tensors):
+        ns = len(self.state_names)
+        state = dict(zip(self.state_names, tensors[:ns], strict=False))
+        params = dict(zip(self.param_names, tensors[ns:], strict=False))
+        tau, new, signals, inputs = self.fn(*self.parts.values(), self.static, q, pd, Rd, vd, ad, state, params)
+        new_state = [new[k] for k in self.state_names]
+        # batch-first floating state (filter stages follow from the finite reading)
+        checked = [tau, *(new[k] for k in self.state_names if new[k].is_floating_point() and not k.endswith("stages"))]
+        flags = _flags(signals["sigma"], self.static.min_singular_value, inputs, checked)
+        return (tau, *new_state, *(signals[k] for k in self.signal_names), flags)
+
+
+# --- the controllers ------------------------------------------------------------------------------
 class TaskSpaceController(nn.Module):
     """Common plumbing: kinematics, control period, input checks and the ``forward`` contract."""
 
-    def __init__(self, robot: RobotDescription | None, dt: float, batch_size: int, dtype, device,
-                 min_singular_value: float = 1e-3, compile: bool = False):
+    CONTROLLER_TYPE: ClassVar[ControllerType]
+    SIGNALS: ClassVar[tuple[str, ...]]
+
+    def __init__(
+        self,
+        robot: RobotDescription | None,
+        dt: float,
+        batch_size: int,
+        dtype: torch.dtype,
+        device,
+        min_singular_value: float,
+        compile: bool,
+        null_space: NullSpaceGains,
+    ):
         super().__init__()
-        if not min_singular_value > 0:
-            raise ConfigError(f"min_singular_value must be positive, got {min_singular_value!r}")
-        if not dt > 0:
-            raise ConfigError(f"control period dt must be positive, got {dt!r}")
-        if int(batch_size) != batch_size or batch_size < 1:
-            raise ConfigError(f"batch_size must be a positive integer, got {batch_size!r}")
-        self.robot = puma560() if robot is None else robot
-        self.kinematics = Kinematics(self.robot, dtype=dtype, device=device)
-        self.dt = float(dt)
-        self.batch_size = int(batch_size)
+        self.robot = load_robot() if robot is None else robot
+        self.dt = finite_number(dt, "control period dt")
+        self.batch_size = positive_int(batch_size, "batch_size")
+        self.min_singular_value = finite_number(min_singular_value, "min_singular_value")
         self.n_dof = self.robot.n_dof
-        self.min_singular_value = float(min_singular_value)
-        self.last: dict[str, torch.Tensor] = {}
-        self._kernel = torch.compile(self.step_tensor, dynamic=False) if compile else self.step_tensor
+        if self.n_dof < 6:
+            raise ShapeError(f"{self.robot.name} has {self.n_dof} joints: a 6-D task needs at least 6")
+        self.kinematics = Kinematics(self.robot, dtype=dtype, device=device)
+        self.compile = bool(compile)
+        self._last: tuple = ()
+        self._active: Kernel | None = None  # the kernel for the current adapt / dtype / device
+        self._state_slots: list[tuple[nn.Module, str, str]] = []  # (module, buffer, kernel name)
+        self._param_slots: list[tuple[nn.Module, str, str]] = []
+        self._kernels: dict[tuple, Kernel] = {}
+        # batch runs (a gain search): a robot whose step fails is held (zero torque, state kept)
+        # instead of raising for the whole batch; held_rows (B,) says which ever were
+        self.hold_failed_rows = False
+        self.held_events = 0  # steps at which some row was held
+        self.register_buffer(
+            "held_rows", torch.zeros(self.batch_size, dtype=torch.bool, device=device), persistent=False
+        )
+        if self.robot.is_redundant:
+            B, n = self.batch_size, self.n_dof
+            self.posture_filter = BackwardDifferenceFilter(
+                n, self.dt, null_space.filter.cutoff_hz, null_space.filter.order, B, dtype, device
+            )
+            kw = dict(dtype=dtype, device=device)
+            self.register_buffer("ns_Kp", gain_tensor(null_space.Kp, "null_space.Kp", B, n, allow_zero=True, **kw))
+            self.register_buffer("ns_Kv", gain_tensor(null_space.Kv, "null_space.Kv", B, n, allow_zero=True, **kw))
+            home = torch.as_tensor(self.robot.keyframe("home"), dtype=dtype, device=device)
+            self.register_buffer("q_home", home.expand(B, n).clone())
+
+    # --- slots: which buffers the step reads and writes ---------------------------------------
+    def _state(self, module: nn.Module, buffer: str, name: str) -> None:
+        self._state_slots.append((module, buffer, name))
+
+    def _param(self, module: nn.Module, buffer: str, name: str) -> None:
+        self._param_slots.append((module, buffer, name))
+
+    def _add_posture_slots(self, with_filter_state: bool) -> None:
+        if not self.robot.is_redundant:
+            return
+        if with_filter_state:
+            f = self.posture_filter
+            self._state(f, "q_prev", "ns_q_prev")
+            self._state(f, "stages", "ns_stages")
+            self._state(f, "initialized", "ns_init")
+        self._param(self.posture_filter, "alpha", "ns_alpha")
+        for name in ("ns_Kp", "ns_Kv", "q_home"):
+            self._param(self, name, name)
+
+    def _static(self) -> _Static:
+        raise NotImplementedError
+
+    def _step_module(self, static: _Static) -> _StepModule:
+        raise NotImplementedError
+
+    def _kernel(self) -> Kernel:
+        if self._active is not None:
+            return self._active
+        static = self._static()
+        key = (static, self.dtype, self.device)
+        kernel = self._kernels.get(key)
+        if kernel is None:
+            module = self._step_module(static)
+            robot = self.robot
+            constants = repr(
+                (
+                    robot.name,
+                    [
+                        (
+                            lk.pos.tolist(),
+                            lk.quat.tolist(),
+                            lk.axis.tolist(),
+                            lk.mass,
+                            lk.com.tolist(),
+                            lk.inertia.tolist(),
+                            lk.armature,
+                        )
+                        for lk in robot.links
+                    ],
+                    robot.ee_pos.tolist(),
+                    robot.ee_quat.tolist(),
+                    robot.gravity.tolist(),
+                )
+            )
+            self.kinematics.chain()  # the dtype/device copy of the chain, built outside the kernel
+            kernel = Kernel(module, f"{static}|{constants}", self.compile)
+            self._kernels[key] = kernel
+        self._active = kernel
+        return kernel
+
+    def _apply(self, fn, recurse=True):
+        self._active = None  # .to() / .double(): another dtype or device needs its own kernel
+        return super()._apply(fn, recurse)
+
+    @property
+    def last(self) -> dict[str, torch.Tensor]:
+        """The signals of the last call (``s``, ``F``, ``J``, ... see ``SIGNALS``), for logging and tests."""
+        return dict(zip(self.SIGNALS, self._last, strict=False))
 
     @property
     def compiled(self) -> bool:
-        """Whether calls go through ``torch.compile`` (false after an automatic eager fallback)."""
-        return self._kernel != self.step_tensor
+        """Whether calls run a compiled kernel (false when eager, or after an automatic fallback)."""
+        return self._kernel().compiled
 
     @property
     def dtype(self) -> torch.dtype:
@@ -85,127 +399,221 @@ class TaskSpaceController(nn.Module):
         return self.kinematics.device
 
     def _check_target(self, target: TaskTarget) -> TaskTarget:
+        if type(target) is TaskTarget and self._target_ok(target):
+            return target
         if not isinstance(target, TaskTarget):
             if isinstance(target, (tuple, list)) and len(target) == 4:
                 target = TaskTarget(*target)
             else:
                 raise ShapeError("target must be a TaskTarget(p, R, xd_dot, xd_ddot)")
-        kw = dict(dtype=self.dtype, device=self.device)
+        kw = dict(dtype=self.dtype, device=self.device, finite=False)
         B = self.batch_size
 
         def fit(x, name, width):
             x = as_batch(x, name, width, **kw)
-            if x.shape[0] == 1 and B > 1:
-                x = x.expand(B, *x.shape[1:])
-            if x.shape[0] != B:
+            if x.shape[0] not in (1, B):
                 raise ShapeError(f"{name}: expected batch {B} (or 1), got {x.shape[0]}")
-            return x
+            return x if x.is_contiguous() else x.contiguous()
 
-        return TaskTarget(fit(target.p, "target.p", 3), fit(target.R, "target.R", (3, 3)),
-                          fit(target.xd_dot, "target.xd_dot", 6), fit(target.xd_ddot, "target.xd_ddot", 6))
+        return TaskTarget(
+            fit(target.p, "target.p", 3),
+            fit(target.R, "target.R", (3, 3)),
+            fit(target.xd_dot, "target.xd_dot", 6),
+            fit(target.xd_ddot, "target.xd_ddot", 6),
+        )
+
+    def _target_ok(self, t: TaskTarget) -> bool:
+        """Fast path: four contiguous tensors of the right dtype, device and shape (batch 1 or B)."""
+        dtype, device, B = self.dtype, self.device, self.batch_size
+        for x, tail in ((t.p, (3,)), (t.R, (3, 3)), (t.xd_dot, (6,)), (t.xd_ddot, (6,))):
+            if not (
+                isinstance(x, torch.Tensor)
+                and x.dtype == dtype
+                and x.device == device
+                and x.shape[1:] == tail
+                and x.shape[0] in (1, B)
+                and x.is_contiguous()
+            ):
+                return False
+        return True
 
     def forward(self, q_measured, target: TaskTarget) -> torch.Tensor:
         """Joint torques ``(B, n) [N m]`` for the encoder reading ``q_measured (B, n) [rad]`` and the
-        desired point ``target`` (pose, ``ẋd``, ``ẍd``; batch B or 1). Raises
-        :class:`~torch_nnosc.errors.NonFiniteError` on a non-finite reading, never returns NaN torques
-        from one."""
-        q = as_batch(q_measured, "q_measured", self.n_dof, dtype=self.dtype, device=self.device,
-                     batch=self.batch_size)
-        target = self._check_target(target)
-        self.kinematics.chain()  # build the dtype/device copy of the chain outside the kernel
-        with torch.no_grad():
-            try:
-                tau, info = self._kernel(q, target)
-            except NNOSCError:
-                raise
-            except Exception as exc:  # torch.compile could not build the kernel here: run it eagerly
-                if not self.compiled:
-                    raise
-                warnings.warn(f"torch.compile failed ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
-                              "running the controller eagerly", RuntimeWarning, stacklevel=2)
-                self._kernel = self.step_tensor
-                tau, info = self._kernel(q, target)
-        raise_if_singular(info["smin"], self.min_singular_value, "Jacobian J(q_measured)")
-        self.last = info
-        return tau
+        desired point ``target`` (pose, ``ẋd``, ``ẍd``; batch B or 1).
 
-    def step_tensor(self, q: torch.Tensor, target: TaskTarget) -> tuple[torch.Tensor, dict]:
-        """Kernel: ``(tau (B, n), signals)``; ``signals["smin"]`` is ``σ_min(J) (B,)``."""
-        raise NotImplementedError
-
-    def reset(self) -> None:
-        """Start a new run (the arm at rest): clear velocity estimates; keep learned weights."""
-
-    CONTROLLER_TYPE = ""
-
-    @classmethod
-    def from_checkpoint(cls, path, *, adapt: bool = True, compile: bool | None = None) -> "TaskSpaceController":
-        """Rebuild this controller with the weights and observer/filter state saved in ``path``.
-
-        ``adapt`` keeps the update laws running online (default) or freezes the weights. Raises
-        :class:`~torch_nnosc.errors.CheckpointError` for a truncated/corrupt file or one saved from
-        another controller type or network size.
+        Raises :class:`~torch_nnosc.errors.NonFiniteError` for a non-finite reading or target or a
+        step that would produce a non-finite torque or state, and
+        :class:`~torch_nnosc.errors.SingularityError` near a singularity; in every case nothing
+        changes (weights, observer and filter keep the state they had before the call).
         """
-        from .checkpoint import controller_from_checkpoint
+        q = as_batch(
+            q_measured,
+            "q_measured",
+            self.n_dof,
+            dtype=self.dtype,
+            device=self.device,
+            batch=self.batch_size,
+            finite=False,
+        )
+        if not q.is_contiguous():
+            q = q.contiguous()
+        return self.step_tensor(q, self._check_target(target))
 
-        controller, _, _ = controller_from_checkpoint(path, adapt=adapt, compile=compile,
-                                                   expected_type=cls.CONTROLLER_TYPE or None)
-        return controller
+    def step_tensor(self, q: torch.Tensor, target: TaskTarget) -> torch.Tensor:
+        """The strict kernel behind ``forward``: ``q (B, n)`` and the four target tensors (batch B
+        or 1) must already be contiguous tensors of the controller's dtype and device (as
+        ``forward`` makes them). For loops that prepare their inputs once; no conversion here,
+        the same checks of the step's flags and the same errors."""
+        state = [m._buffers[b] for m, b, _ in self._state_slots]
+        params = [m._buffers[b] for m, b, _ in self._param_slots]
+        with torch.no_grad():
+            # the only argument shape that varies between calls is the target's batch (1 or B)
+            out = self._kernel()(target.p.shape[0], q, *target, *state, *params)
+        flags = out[-1]
+        ns = len(state)
+        if bool(flags.any()):
+            if not self.hold_failed_rows:
+                self._raise_for(flags, q, target)
+            return self._commit_healthy_rows(flags, out, state, ns)
+        for (module, buffer, _), value in zip(self._state_slots, out[1 : 1 + ns], strict=False):
+            module._buffers[buffer] = value
+        self.__dict__["_last"] = out[1 + ns : -1]  # plain attribute: nn.Module.__setattr__ is slow
+        return out[0]
 
+    def _commit_healthy_rows(self, flags: torch.Tensor, out: tuple, state: list, ns: int) -> torch.Tensor:
+        """``hold_failed_rows``: the rows whose step was flagged keep their state and get zero torque."""
+        ok = flags == 0
+        for (module, buffer, name), value, old in zip(self._state_slots, out[1 : 1 + ns], state, strict=True):
+            dim = 1 if name.endswith("stages") else 0  # filter stages are (order, B, n)
+            mask = ok.view(*([1] * dim), -1, *([1] * (value.ndim - dim - 1)))
+            module._buffers[buffer] = torch.where(mask, value, old)
+        self.held_rows |= ~ok
+        self.__dict__["held_events"] = self.held_events + 1
+        self.__dict__["_last"] = out[1 + ns : -1]
+        tau = out[0]
+        return torch.where(ok[:, None], tau, torch.zeros_like(tau))
 
-class _FilteredVelocity:
-    """Velocity from filtered backward differences of the measured q (both comparison controllers)."""
+    def _raise_for(self, flags: torch.Tensor, q: torch.Tensor, target: TaskTarget) -> None:
+        """Raise the error of the first kind of flag set; ``exc.rows`` lists the batch rows concerned."""
 
-    velocity_filter: BackwardDifferenceFilter
+        def rows(bit):
+            return torch.nonzero(flags & bit).flatten().tolist()
 
-    def _make_filter(self, cutoff_hz: float, order: int, dtype, device) -> None:
-        self.velocity_filter = BackwardDifferenceFilter(self.n_dof, self.dt, cutoff_hz, order, self.batch_size,
-                                                        dtype, device)
+        if rows(_FLAG_INPUT):
+            bad = [
+                name
+                for name, t in (
+                    ("q_measured", q),
+                    ("target.p", target.p),
+                    ("target.R", target.R),
+                    ("target.xd_dot", target.xd_dot),
+                    ("target.xd_ddot", target.xd_ddot),
+                )
+                if not bool(torch.isfinite(t).all())
+            ]
+            exc: NNOSCError = NonFiniteError(
+                f"{', '.join(bad)}: non-finite values in batch rows {rows(_FLAG_INPUT)[:8]}"
+            )
+            exc.rows = rows(_FLAG_INPUT)
+        elif rows(_FLAG_SINGULAR):
+            exc = SingularityError(
+                f"Jacobian J(q_measured) near a singularity in batch rows {rows(_FLAG_SINGULAR)[:8]}: "
+                f"smallest singular value (lower bound) below {self.min_singular_value:g}"
+            )
+            exc.rows = rows(_FLAG_SINGULAR)
+        else:
+            exc = NonFiniteError(
+                f"the control step produced non-finite torques or state in batch rows "
+                f"{rows(_FLAG_OUTPUT)[:8]} (weights and observer left unchanged); lower the adaptation "
+                "gains or check the inputs"
+            )
+            exc.rows = rows(_FLAG_OUTPUT)
+        raise exc
 
     def reset(self) -> None:
-        self.velocity_filter.reset()
-
-    def _measured_state(self, q: torch.Tensor):
-        """``(q̂̇ (B,n), p (B,3), R (B,3,3), J (B,6,n), x̂̇ = J q̂̇ (B,6))``."""
-        qd = self.velocity_filter(q)
-        p, R, J = self.kinematics.fk_jacobian_tensor(q)
-        return qd, p, R, J, (J @ qd.unsqueeze(-1)).squeeze(-1)
+        """Start a new run (the arm at rest): clear velocity estimates and filters; keep learned weights."""
+        self.held_rows.zero_()
+        self.held_events = 0
+        if self.robot.is_redundant:
+            self.posture_filter.reset()
 
 
 class _NNController(TaskSpaceController):
-    """Shared parts of the two neural-network controllers: the networks, gains and weight step."""
+    """Shared parts of the two neural-network controllers: the networks, their gains and the slots."""
 
-    def __init__(self, robot, dt, batch_size, dtype, device, n_hidden, slope, kappa, term_gains: dict,
-                 bound_mode: str, init: str, init_scale: float, seed: int, task_velocity_scale: float,
-                 joint_velocity_scale: float, adapt: bool, min_singular_value: float, compile: bool):
-        super().__init__(robot, dt, batch_size, dtype, device, min_singular_value, compile)
-        if bound_mode not in ("stop", "projection"):
-            raise ConfigError(f"bound_mode must be 'stop' or 'projection', got {bound_mode!r}")
-        missing = set(TermNetworks.TERMS) - set(term_gains)
-        if missing:
-            raise ConfigError(f"term_gains misses networks {sorted(missing)}")
-        self.networks = TermNetworks(self.n_dof, n_hidden, batch_size, slope, task_velocity_scale,
-                                     joint_velocity_scale, init, init_scale, seed, dtype, device)
-        self.gains = nn.ModuleDict({
-            t: AdaptationGains(self.networks.nets[t], **{"kappa": kappa, **term_gains[t]}) for t in TermNetworks.TERMS})
-        self.bound_mode = bound_mode
-        self.adapt = bool(adapt)
+    def __init__(
+        self,
+        robot,
+        dt,
+        batch_size,
+        dtype,
+        device,
+        min_singular_value,
+        compile,
+        null_space,
+        networks: NetworkSpec,
+        adapt: bool,
+    ):
+        super().__init__(robot, dt, batch_size, dtype, device, min_singular_value, compile, null_space)
+        self.spec = networks
+        self.networks = TermNetworks(
+            self.n_dof,
+            networks.hidden,
+            self.batch_size,
+            networks.slope,
+            networks.task_velocity_scale,
+            networks.joint_velocity_scale,
+            networks.init,
+            networks.init_scale,
+            networks.seed,
+            dtype,
+            device,
+        )
+        self.gains = nn.ModuleDict({t: AdaptationGains(self.networks.nets[t], networks.gains[t], t) for t in NETWORKS})
+        self._adapt = bool(adapt)
+
+    @property
+    def adapt(self) -> bool:
+        """Run the update laws (True) or freeze the weights (False)."""
+        return self._adapt
+
+    @adapt.setter
+    def adapt(self, value: bool) -> None:
+        self._adapt = bool(value)
+        self._active = None
+
+    def _add_network_slots(self) -> None:
+        for t in NETWORKS:
+            net = self.networks.nets[t]
+            self._state(net, "W", f"W_{t}")
+            self._state(net, "V", f"V_{t}")
+        for t in NETWORKS:
+            for k in _NET_GAINS:
+                self._param(self.gains[t], k, f"{k}_{t}")
+
+    def _static_common(self, kind: str) -> _Static:
+        s = self.spec
+        return _Static(
+            kind=kind,
+            n=self.n_dof,
+            dt=self.dt,
+            min_singular_value=self.min_singular_value,
+            damping=self.min_singular_value if self.robot.is_redundant else 0.0,
+            redundant=self.robot.is_redundant,
+            adapt=self.adapt,
+            slope=s.slope,
+            task_velocity_scale=s.task_velocity_scale,
+            joint_velocity_scale=s.joint_velocity_scale,
+            bound_mode=s.bound_mode,
+        )
 
     @property
     def last_terms(self) -> TermOutputs | None:
         """The four estimates of the last call (for comparison with the model)."""
-        return self.last.get("terms")
-
-    def _force(self, terms: TermOutputs, F_star: torch.Tensor, xr_dot: torch.Tensor) -> torch.Tensor:
-        """Eq. (17)/(118): ``F = M̂ F* + B̂ ẋr + ĝ + τ̂``."""
-        return ((terms.M @ F_star.unsqueeze(-1)).squeeze(-1) + (terms.B @ xr_dot.unsqueeze(-1)).squeeze(-1)
-                + terms.g + terms.tau)
-
-    @torch.no_grad()
-    def _apply_laws(self, rates: dict) -> None:
-        for t, (W_dot, V_dot) in rates.items():
-            g = self.gains[t]
-            integrate_weights_(self.networks.nets[t], W_dot, V_dot, self.dt, g.W_bound, g.V_bound, self.bound_mode)
+        if not self._last:
+            return None
+        last = self.last
+        return TermOutputs(last["M_hat"], last["B_hat"], last["g_hat"], last["tau_hat"], {})
 
     def reset_weights(self, init: str = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
         for i, net in enumerate(self.networks.nets.values()):
@@ -231,61 +639,98 @@ class NNObserverController(_NNController):
     There is no ``Kv r`` term: all of F comes from the networks (section 4.1).
 
     Args:
-        lambda_1, lambda_2, l_D: positive diagonals ``(6,)`` or scalars [1/s].
-        xdot_max: the clamp ẋM of x̂̇ [m/s; rad/s].
-        term_gains: per network ``{"M": {...}, "B": ..., "g": ..., "tau": ...}`` with the keyword
-            arguments of :class:`~torch_nnosc.laws.AdaptationGains` (``F``, ``G``, ``W_bound``,
-            ``V_bound``, optional ``F_rows``, ``F_cols``, ``G_inputs``, ``kappa``).
-        kappa: leakage κ of eqs. (71)-(78), for the networks that do not set their own.
+        robot: the arm (default: the embedded PUMA 560).
+        gains: :class:`~torch_nnosc.specs.ObserverGains` (Λ1, Λ2, lD, ẋM).
+        networks: :class:`~torch_nnosc.specs.NetworkSpec` (size, initial weights, adaptation gains).
+        null_space: :class:`~torch_nnosc.specs.NullSpaceGains`, used only for a redundant arm.
+        dt: control period [s]; batch_size: robots B.
+        min_singular_value: ``ε`` of the singularity check (and ``λ`` of J⁺ for n > 6).
+        adapt: run the update laws; compile: compile the step ahead of time.
 
-    The tuned values are the preset ``configs/nn_observer.yaml``; build it with
-    ``torch_nnosc.factory.build_controller(torch_nnosc.load_config("nn_observer"))``.
+    The tuned values are the presets ``configs/<robot>/nn_observer.yaml``; build one with
+    ``torch_nnosc.build_controller(torch_nnosc.load_config("nn_observer"))``.
     """
 
     CONTROLLER_TYPE = "nn_observer"
+    SIGNALS = (
+        "s",
+        "F",
+        "F_star",
+        "x_tilde",
+        "xhat_dot",
+        "xr_dot",
+        "x0_dot",
+        "qhat_dot",
+        "J",
+        "p",
+        "R",
+        "M_hat",
+        "B_hat",
+        "g_hat",
+        "tau_hat",
+        "sigma",
+    )
 
-    def __init__(self, *, robot: RobotDescription | None = None, dt: float = 1e-3, batch_size: int = 1,
-                 lambda_1=(30.0, 30.0, 30.0, 10.0, 10.0, 10.0), lambda_2=60.0, l_D=300.0,
-                 xdot_max=(1.0, 1.0, 1.0, 3.0, 3.0, 3.0), term_gains: dict, kappa: float = 1e-3, n_hidden=10,
-                 slope: float = 1.0, bound_mode: str = "stop",
-                 init: str = "zero", init_scale: float = 0.1, seed: int = 0, task_velocity_scale: float = 0.25,
-                 joint_velocity_scale: float = 0.5, min_singular_value: float = 1e-3, adapt: bool = True,
-                 compile: bool = False, dtype: torch.dtype = torch.float64, device=None):
-        super().__init__(robot, dt, batch_size, dtype, device, n_hidden, slope, kappa, term_gains, bound_mode,
-                         init, init_scale, seed, task_velocity_scale, joint_velocity_scale, adapt,
-                         min_singular_value, compile)
-        self.register_buffer("lambda_1", _diag6(lambda_1, "lambda_1", dtype, device))
-        self.observer = VelocityObserver(self.kinematics, _diag6(l_D, "l_D", dtype, device),
-                                         _diag6(lambda_2, "lambda_2", dtype, device),
-                                         _diag6(xdot_max, "xdot_max", dtype, device), dt, batch_size,
-                                         min_singular_value)
+    def __init__(
+        self,
+        robot: RobotDescription | None = None,
+        *,
+        gains: ObserverGains | None = None,
+        networks: NetworkSpec | None = None,
+        null_space: NullSpaceGains | None = None,
+        dt: float = 1e-3,
+        batch_size: int = 1,
+        min_singular_value: float = 1e-3,
+        adapt: bool = True,
+        compile: bool = False,
+        dtype: torch.dtype = torch.float64,
+        device=None,
+    ):
+        gains = ObserverGains() if gains is None else gains
+        super().__init__(
+            robot,
+            dt,
+            batch_size,
+            dtype,
+            device,
+            min_singular_value,
+            compile,
+            NullSpaceGains() if null_space is None else null_space,
+            NetworkSpec() if networks is None else networks,
+            adapt,
+        )
+        kw = dict(dtype=dtype, device=device)
+        self.register_buffer("lambda_1", gain_tensor(gains.lambda_1, "lambda_1", self.batch_size, 6, **kw))
+        self.observer = VelocityObserver(self.n_dof, gains, self.batch_size, dtype, device)
+        self._add_network_slots()
+        obs = self.observer
+        self._state(obs, "z", "z")
+        self._state(obs, "q_hat", "q_hat")
+        self._state(obs, "initialized", "obs_init")
+        self._add_posture_slots(with_filter_state=True)
+        self._param(self, "lambda_1", "lambda_1")
+        for name in ("lambda_2", "l_D", "xdot_max"):
+            self._param(obs, name, name)
+
+    def _static(self) -> _Static:
+        return self._static_common("nn_observer")
+
+    def _step_module(self, static: _Static) -> _StepModule:
+        return _StepModule(
+            _observer_step,
+            static,
+            {"kinematics": self.kinematics},
+            [n for *_, n in self._state_slots],
+            [n for *_, n in self._param_slots],
+            self.SIGNALS,
+        )
 
     def reset(self) -> None:
+        super().reset()
         self.observer.reset()
 
-    def step_tensor(self, q: torch.Tensor, target: TaskTarget) -> tuple[torch.Tensor, dict]:
-        L1, L2 = self.lambda_1, self.observer.lambda_2
-        p, R, J = self.kinematics.fk_jacobian_tensor(q)
-        est = self.observer.estimate(q, p, R)
-        e_hat = pose_error(target.p, target.R, est.p_hat, est.R_hat)  # xd − x̂
-        xr_dot = target.xd_dot + L1 * e_hat  # (18)
-        x0_dot = est.xhat_dot - L2 * est.x_tilde  # (19)
-        xr_ddot = target.xd_ddot + L1 * (target.xd_dot - est.xhat_dot)  # (21)
-        s = xr_dot - x0_dot  # (22): r1 + r2
-        F_star = xr_ddot + L1 * s  # (20)
-        qhat_dot, smin = self.observer.joint_velocity(J, est.xhat_dot)  # (112)
-        terms = self.networks.forward_tensor(q, x0_dot, qhat_dot)
-        F = self._force(terms, F_star, xr_dot)  # (17)
-        tau = (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)
-        if self.adapt:
-            self._apply_laws(observer_laws_eq71_78(terms.nets, self.networks.nets, self.gains, s, F_star, xr_dot))
-        self.observer.advance_(xr_ddot, est.x_tilde, qhat_dot)  # (32), (112)
-        return tau, {"s": s, "F": F, "F_star": F_star, "x_tilde": est.x_tilde, "xhat_dot": est.xhat_dot,
-                     "xr_dot": xr_dot, "x0_dot": x0_dot, "qhat_dot": qhat_dot, "J": J, "p": p, "R": R,
-                     "terms": terms, "smin": smin}
 
-
-class NNFilteredController(_FilteredVelocity, _NNController):
+class NNFilteredController(_NNController):
     """NN adaptive controller with filtered backward-difference velocity, eqs. (118)-(131).
 
         q̂̇ = LPF((q[k] − q[k−1]) / dt),  x̂̇ = J(q) q̂̇
@@ -295,69 +740,168 @@ class NNFilteredController(_FilteredVelocity, _NNController):
         F* = ẍ'r + Λ r                                         (120)
         F = M̂x(q) F* + B̂x(q, x̂̇) ẋr + ĝx(q) + τ̂x(q, q̂̇),  τ = Jᵀ F   (118)
         weights += dt · laws(r, F*, ẋr) with leakage κ‖r‖       (124)-(131)
+
+    Args: as :class:`NNObserverController`, with ``gains`` a
+    :class:`~torch_nnosc.specs.FilteredGains` (Λ) and ``filter`` the velocity low-pass
+    (:class:`~torch_nnosc.specs.FilterSpec`). For a redundant arm the same filtered q̂̇ damps the
+    posture term.
     """
 
     CONTROLLER_TYPE = "nn_filtered"
+    SIGNALS = (
+        "s",
+        "F",
+        "F_star",
+        "xhat_dot",
+        "xr_dot",
+        "qhat_dot",
+        "J",
+        "p",
+        "R",
+        "M_hat",
+        "B_hat",
+        "g_hat",
+        "tau_hat",
+        "sigma",
+    )
 
-    def __init__(self, *, robot: RobotDescription | None = None, dt: float = 1e-3, batch_size: int = 1,
-                 lam=(30.0, 30.0, 30.0, 10.0, 10.0, 10.0), filter_cutoff_hz: float = 100.0,
-                 filter_order: int = 1, term_gains: dict, kappa: float = 0.05, n_hidden=10, slope: float = 1.0,
-                 bound_mode: str = "stop", init: str = "zero",
-                 init_scale: float = 0.1, seed: int = 0, task_velocity_scale: float = 0.25,
-                 joint_velocity_scale: float = 0.5, min_singular_value: float = 1e-3, adapt: bool = True,
-                 compile: bool = False, dtype: torch.dtype = torch.float64, device=None):
-        super().__init__(robot, dt, batch_size, dtype, device, n_hidden, slope, kappa, term_gains, bound_mode,
-                         init, init_scale, seed, task_velocity_scale, joint_velocity_scale, adapt,
-                         min_singular_value, compile)
-        self.register_buffer("lam", _diag6(lam, "lam", dtype, device))
-        self._make_filter(filter_cutoff_hz, filter_order, dtype, device)
+    def __init__(
+        self,
+        robot: RobotDescription | None = None,
+        *,
+        gains: FilteredGains | None = None,
+        networks: NetworkSpec | None = None,
+        filter: FilterSpec | None = None,
+        null_space: NullSpaceGains | None = None,
+        dt: float = 1e-3,
+        batch_size: int = 1,
+        min_singular_value: float = 1e-3,
+        adapt: bool = True,
+        compile: bool = False,
+        dtype: torch.dtype = torch.float64,
+        device=None,
+    ):
+        gains = FilteredGains() if gains is None else gains
+        filter = FilterSpec() if filter is None else filter
+        super().__init__(
+            robot,
+            dt,
+            batch_size,
+            dtype,
+            device,
+            min_singular_value,
+            compile,
+            NullSpaceGains() if null_space is None else null_space,
+            NetworkSpec() if networks is None else networks,
+            adapt,
+        )
+        self.register_buffer("lam", gain_tensor(gains.lam, "lam", self.batch_size, 6, dtype=dtype, device=device))
+        self.velocity_filter = BackwardDifferenceFilter(
+            self.n_dof, self.dt, filter.cutoff_hz, filter.order, self.batch_size, dtype, device
+        )
+        self._add_network_slots()
+        vf = self.velocity_filter
+        self._state(vf, "q_prev", "q_prev")
+        self._state(vf, "stages", "stages")
+        self._state(vf, "initialized", "filter_init")
+        self._add_posture_slots(with_filter_state=False)
+        self._param(self, "lam", "lam")
+        self._param(vf, "alpha", "alpha")
 
-    def step_tensor(self, q: torch.Tensor, target: TaskTarget) -> tuple[torch.Tensor, dict]:
-        L = self.lam
-        qhat_dot, p, R, J, xhat_dot = self._measured_state(q)
-        e = pose_error(target.p, target.R, p, R)
-        xr_dot = target.xd_dot + L * e  # (119)
-        xr_ddot = target.xd_ddot + L * (target.xd_dot - xhat_dot)  # (121)
-        r = xr_dot - xhat_dot  # (122)
-        F_star = xr_ddot + L * r  # (120)
-        terms = self.networks.forward_tensor(q, xhat_dot, qhat_dot)
-        F = self._force(terms, F_star, xr_dot)  # (118)
-        tau = (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)
-        if self.adapt:
-            self._apply_laws(filtered_laws_eq124_131(terms.nets, self.networks.nets, self.gains, r, F_star, xr_dot))
-        return tau, {"s": r, "F": F, "F_star": F_star, "xhat_dot": xhat_dot, "xr_dot": xr_dot,
-                     "qhat_dot": qhat_dot, "J": J, "p": p, "R": R, "terms": terms,
-                     "smin": torch.linalg.svdvals(J)[..., -1]}
+    def _static(self) -> _Static:
+        return self._static_common("nn_filtered")
+
+    def _step_module(self, static: _Static) -> _StepModule:
+        return _StepModule(
+            _filtered_step,
+            static,
+            {"kinematics": self.kinematics},
+            [n for *_, n in self._state_slots],
+            [n for *_, n in self._param_slots],
+            self.SIGNALS,
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self.velocity_filter.reset()
 
 
-class LagrangianController(_FilteredVelocity, TaskSpaceController):
+class LagrangianController(TaskSpaceController):
     """Model-based operational-space inverse dynamics (Khatib 1987), the paper's baseline (section 8).
 
         F = Mx(q) (ẍd + Kv (ẋd − ẋ) + Kp e) + Bx ẋ + gx(q),   τ = Jᵀ F
 
     with the rigid-body model of the same description (no friction compensation, no payload) and
-    ``ẋ = J q̂̇`` from filtered backward differences. Evaluated in the algebraically equal joint
-    form ``τ = M J⁻¹ (a* − J̇ q̂̇) + B q̂̇ + g`` (``Jᵀ J⁻ᵀ = I``), which needs one guarded solve.
+    ``ẋ = J q̂̇`` from filtered backward differences. For n = 6 it is evaluated in the
+    algebraically equal joint form ``τ = M J⁻¹ (a* − J̇ q̂̇) + B q̂̇ + g`` (``Jᵀ J⁻ᵀ = I``); for a
+    redundant arm as ``τ = Jᵀ Mx (a* − J̇ q̂̇) + B q̂̇ + g + (I − Jᵀ J̄ᵀ) τ₀`` (module docstring).
     """
 
     CONTROLLER_TYPE = "lagrangian"
+    SIGNALS = ("xhat_dot", "qhat_dot", "J", "p", "R", "e", "sigma")
 
-    def __init__(self, *, robot: RobotDescription | None = None, dt: float = 1e-3, batch_size: int = 1,
-                 Kp=(900.0, 900.0, 900.0, 100.0, 100.0, 100.0), Kv=(60.0, 60.0, 60.0, 20.0, 20.0, 20.0),
-                 filter_cutoff_hz: float = 20.0, filter_order: int = 2,
-                 min_singular_value: float = 1e-3, compile: bool = False, dtype: torch.dtype = torch.float64,
-                 device=None):
-        super().__init__(robot, dt, batch_size, dtype, device, min_singular_value, compile)
+    def __init__(
+        self,
+        robot: RobotDescription | None = None,
+        *,
+        gains: LagrangianGains | None = None,
+        filter: FilterSpec | None = None,
+        null_space: NullSpaceGains | None = None,
+        dt: float = 1e-3,
+        batch_size: int = 1,
+        min_singular_value: float = 1e-3,
+        compile: bool = False,
+        dtype: torch.dtype = torch.float64,
+        device=None,
+    ):
+        gains = LagrangianGains() if gains is None else gains
+        filter = FilterSpec(cutoff_hz=20.0, order=2) if filter is None else filter
+        super().__init__(
+            robot,
+            dt,
+            batch_size,
+            dtype,
+            device,
+            min_singular_value,
+            compile,
+            NullSpaceGains() if null_space is None else null_space,
+        )
         self.dynamics = RigidBodyDynamics(self.robot, dtype=dtype, device=device)
-        self.register_buffer("Kp", _diag6(Kp, "Kp", dtype, device))
-        self.register_buffer("Kv", _diag6(Kv, "Kv", dtype, device))
-        self._make_filter(filter_cutoff_hz, filter_order, dtype, device)
+        kw = dict(dtype=dtype, device=device)
+        self.register_buffer("Kp", gain_tensor(gains.Kp, "Kp", self.batch_size, 6, **kw))
+        self.register_buffer("Kv", gain_tensor(gains.Kv, "Kv", self.batch_size, 6, **kw))
+        self.velocity_filter = BackwardDifferenceFilter(
+            self.n_dof, self.dt, filter.cutoff_hz, filter.order, self.batch_size, dtype, device
+        )
+        vf = self.velocity_filter
+        self._state(vf, "q_prev", "q_prev")
+        self._state(vf, "stages", "stages")
+        self._state(vf, "initialized", "filter_init")
+        self._add_posture_slots(with_filter_state=False)
+        self._param(self, "Kp", "Kp")
+        self._param(self, "Kv", "Kv")
+        self._param(vf, "alpha", "alpha")
 
-    def step_tensor(self, q: torch.Tensor, target: TaskTarget) -> tuple[torch.Tensor, dict]:
-        qd, p, R, J, xd = self._measured_state(q)
-        e = pose_error(target.p, target.R, p, R)
-        a_star = target.xd_ddot + self.Kv * (target.xd_dot - xd) + self.Kp * e
-        Jdot_qd = (jacobian_dot_from_jacobian(J, qd) @ qd.unsqueeze(-1)).squeeze(-1)
-        qdd, smin = solve_tensor(J, a_star - Jdot_qd, self.min_singular_value, damped=True)
-        tau = self.dynamics.rnea_tensor(q, qd, qdd, gravity=True)  # M q̈ + B q̇ + g
-        return tau, {"xhat_dot": xd, "qhat_dot": qd, "J": J, "p": p, "R": R, "e": e, "smin": smin}
+    def _static(self) -> _Static:
+        return _Static(
+            kind="lagrangian",
+            n=self.n_dof,
+            dt=self.dt,
+            min_singular_value=self.min_singular_value,
+            damping=0.0,
+            redundant=self.robot.is_redundant,
+        )
+
+    def _step_module(self, static: _Static) -> _StepModule:
+        return _StepModule(
+            _lagrangian_step,
+            static,
+            {"kinematics": self.kinematics, "dynamics": self.dynamics},
+            [n for *_, n in self._state_slots],
+            [n for *_, n in self._param_slots],
+            self.SIGNALS,
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self.velocity_filter.reset()

@@ -9,6 +9,10 @@ Task space (eqs. 2-5), with J the basic Jacobian at the end-effector site:
 
     Mx = J⁻ᵀ M J⁻¹,   Bx = [J⁻ᵀ B − Mx J̇] J⁻¹,   gx = J⁻ᵀ g,   τx = J⁻ᵀ τ_fric
 
+For a redundant arm (n > 6) the same terms use the dynamically consistent inverse
+``J̄ = M⁻¹ Jᵀ Mx`` (Khatib 1987) in place of ``J⁻¹``: ``Mx = (J M⁻¹ Jᵀ)⁻¹``, ``gx = J̄ᵀ g``,
+``τx = J̄ᵀ τ_fric``, ``Bx = J̄ᵀ B J̄ − Mx J̇ J̄``; for n = 6 they reduce to eqs. (2)-(5).
+
 These are the ground truth of the Lagrangian baseline and the reference the networks' estimates
 are compared with. None of them knows the plant's payload.
 
@@ -20,32 +24,26 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
 from ._checks import as_batch
 from .friction import friction_torque
-from .kinematics import Kinematics, guarded_solve, jacobian_dot_from_jacobian
-from .robot import RobotDescription, puma560
+from .kinematics import Kinematics, jacobian_dot_from_jacobian
+from .linalg import jacobian_inverse_tensor, raise_if_singular
+from .robot import RobotDescription, load_robot
 
 __all__ = ["RigidBodyDynamics", "TaskSpaceDynamics", "TaskSpaceTerms"]
-
-
-def _quat_matrix(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
 
 
 def _cross_matrix(axis: torch.Tensor) -> torch.Tensor:
     """``[a×]`` for each row of ``axis (n, 3)`` -> ``(n, 3, 3)``."""
     x, y, z = axis.unbind(-1)
     zero = torch.zeros_like(x)
-    return torch.stack([torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
-                        torch.stack([-y, x, zero], -1)], -2)
+    return torch.stack(
+        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1), torch.stack([-y, x, zero], -1)], -2
+    )
 
 
 def _mv(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -63,22 +61,28 @@ class RigidBodyDynamics(nn.Module):
     as ``(B, n)`` or ``(n,)`` and return ``(B, n)`` / ``(B, n, n)``.
     """
 
-    def __init__(self, robot: RobotDescription | None = None, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None):
+    def __init__(
+        self,
+        robot: RobotDescription | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
-        self.robot = puma560() if robot is None else robot
+        self.robot = load_robot() if robot is None else robot
         self.n_dof = self.robot.n_dof
         links = self.robot.links
 
         def buf(name, values):
-            self.register_buffer(name, torch.tensor(np.array(values), dtype=torch.float64).to(dtype=dtype, device=device))
+            self.register_buffer(
+                name, torch.tensor(np.array(values), dtype=torch.float64).to(dtype=dtype, device=device)
+            )
 
-        buf("link_pos", [lk.pos for lk in links])  # (n, 3) body origin in the parent frame
+        buf("link_pos", [lk.pos for lk in links])  # (n, 3) joint frame origin in the previous frame
         buf("axis", [lk.axis for lk in links])  # (n, 3)
         # constant parts of each joint's rotation R0 Rodrigues(axis, q) = R0 (I + sin q K + (1 - cos q) K²)
         quat = torch.tensor(np.array([lk.quat for lk in links]), dtype=torch.float64)
         K = _cross_matrix(torch.tensor(np.array([lk.axis for lk in links]), dtype=torch.float64))
-        self.register_buffer("link_rot", _quat_matrix(quat).to(dtype=dtype, device=device))  # (n, 3, 3) R0
+        self.register_buffer("link_rot", tf.quaternion_to_matrix(quat).to(dtype=dtype, device=device))  # (n, 3, 3) R0
         self.register_buffer("axis_cross", K.to(dtype=dtype, device=device))  # (n, 3, 3) K
         self.register_buffer("axis_cross2", (K @ K).to(dtype=dtype, device=device))  # (n, 3, 3) K²
         buf("mass", [lk.mass for lk in links])  # (n,)
@@ -104,8 +108,7 @@ class RigidBodyDynamics(nn.Module):
         return as_batch(x, name, self.n_dof, dtype=self.dtype, device=self.device, batch=batch)
 
     # --- kernel --------------------------------------------------------------------------
-    def rnea_tensor(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
-                    gravity: bool = True) -> torch.Tensor:
+    def rnea_tensor(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, gravity: bool = True) -> torch.Tensor:
         """Inverse dynamics ``τ = M q̈ + B q̇ + [g]`` (no friction), recursive Newton-Euler, ``(B, n)``."""
         B, n = q.shape
         zeros = q.new_zeros(B, 3)
@@ -119,17 +122,23 @@ class RigidBodyDynamics(nn.Module):
             R = rot[:, i]
             a = self.axis[i]
             p = self.link_pos[i]
-            vd = _mtv(R, vd + torch.linalg.cross(wd, p.expand(B, 3), dim=-1)
-                      + torch.linalg.cross(w, torch.linalg.cross(w, p.expand(B, 3), dim=-1), dim=-1))
+            vd = _mtv(
+                R,
+                vd
+                + torch.linalg.cross(wd, p.expand(B, 3), dim=-1)
+                + torch.linalg.cross(w, torch.linalg.cross(w, p.expand(B, 3), dim=-1), dim=-1),
+            )
             w_parent = _mtv(R, w)
-            w = w_parent + a * qd[:, i:i + 1]
-            wd = _mtv(R, wd) + torch.linalg.cross(w_parent, a * qd[:, i:i + 1], dim=-1) + a * qdd[:, i:i + 1]
+            w = w_parent + a * qd[:, i : i + 1]
+            wd = _mtv(R, wd) + torch.linalg.cross(w_parent, a * qd[:, i : i + 1], dim=-1) + a * qdd[:, i : i + 1]
             c = self.com[i].expand(B, 3)
-            vdc = vd + torch.linalg.cross(wd, c, dim=-1) + torch.linalg.cross(w, torch.linalg.cross(w, c, dim=-1), dim=-1)
-            I = self.inertia[i]
+            vdc = (
+                vd + torch.linalg.cross(wd, c, dim=-1) + torch.linalg.cross(w, torch.linalg.cross(w, c, dim=-1), dim=-1)
+            )
+            inertia = self.inertia[i]
             rots.append(R)
             forces.append(self.mass[i] * vdc)
-            moments.append(_mv(I, wd) + torch.linalg.cross(w, _mv(I, w), dim=-1))
+            moments.append(_mv(inertia, wd) + torch.linalg.cross(w, _mv(inertia, w), dim=-1))
         tau = []
         F, N = zeros, zeros
         for i in reversed(range(n)):
@@ -188,8 +197,9 @@ class RigidBodyDynamics(nn.Module):
         return self.coriolis_matrix_tensor(q, self._vec(qd, "qd", q.shape[0]))
 
     def friction_tensor(self, qd: torch.Tensor, smoothing_velocity: float = 0.0) -> torch.Tensor:
-        return friction_torque(qd, self.viscous, self.coulomb_pos, self.coulomb_neg, self.stiction,
-                               self.stribeck_decay, smoothing_velocity)
+        return friction_torque(
+            qd, self.viscous, self.coulomb_pos, self.coulomb_neg, self.stiction, self.stribeck_decay, smoothing_velocity
+        )
 
     def friction(self, qd, smoothing_velocity: float = 0.0) -> torch.Tensor:
         """Joint friction of eq. (6), ``(B, n) [N m]`` (see :mod:`torch_nnosc.friction`)."""
@@ -210,73 +220,90 @@ class TaskSpaceDynamics(nn.Module):
     """Operational-space dynamics (eqs. 1-5) of the model, from :class:`RigidBodyDynamics` and
     :class:`~torch_nnosc.kinematics.Kinematics`.
 
-    ``J⁻¹`` is applied with :func:`~torch_nnosc.kinematics.guarded_solve` (``singular_mode``
-    ``"raise"`` or ``"damped"``), so a pose near a singularity never returns silent garbage.
+    ``J⁻¹`` comes from :func:`~torch_nnosc.linalg.jacobian_inverse_tensor`; a pose whose
+    ``σ̲(J) < min_singular_value`` raises :class:`~torch_nnosc.errors.SingularityError` unless
+    ``check_singular=False``, so a pose near a singularity never returns silent garbage.
     """
 
-    def __init__(self, robot: RobotDescription | None = None, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None, min_singular_value: float = 1e-3,
-                 singular_mode: str = "raise"):
+    def __init__(
+        self,
+        robot: RobotDescription | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+        min_singular_value: float = 1e-3,
+        check_singular: bool = True,
+    ):
         super().__init__()
-        robot = puma560() if robot is None else robot
+        robot = load_robot() if robot is None else robot
         self.kinematics = Kinematics(robot, dtype=dtype, device=device)
         self.joint = RigidBodyDynamics(robot, dtype=dtype, device=device)
         self.min_singular_value = float(min_singular_value)
-        self.singular_mode = singular_mode
+        self.check_singular = bool(check_singular)
 
     @property
     def dtype(self) -> torch.dtype:
         return self.joint.dtype
 
-    def _inv(self, J: torch.Tensor, v: torch.Tensor, transpose: bool = False) -> torch.Tensor:
-        """``J⁻¹ v`` (or ``J⁻ᵀ v``) for ``v (B, n)`` or ``(B, n, k)``."""
-        return guarded_solve(J, v, min_singular_value=self.min_singular_value, mode=self.singular_mode,
-                             transpose=transpose)
-
-    def _mass_from(self, J: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
-        Jinv_T_M = self._inv(J, M, transpose=True)  # J⁻ᵀ M
-        Mx = self._inv(J, Jinv_T_M.transpose(-1, -2), transpose=True).transpose(-1, -2)  # (J⁻ᵀ (J⁻ᵀM)ᵀ)ᵀ
-        return 0.5 * (Mx + Mx.transpose(-1, -2))
+    def _inverses(self, J: torch.Tensor, M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Mx (B,6,6), J̄ (B,n,6))``: eq. (2) and the inverse that maps joint terms to task terms."""
+        J_inv, sigma = jacobian_inverse_tensor(J)
+        if self.check_singular:
+            raise_if_singular(sigma, self.min_singular_value)
+        if J.shape[-1] == J.shape[-2]:
+            Mx = J_inv.transpose(-1, -2) @ M @ J_inv
+            J_bar = J_inv
+        else:
+            M_inv_JT = torch.cholesky_solve(J.transpose(-1, -2), torch.linalg.cholesky(M))
+            Mx = torch.linalg.inv(J @ M_inv_JT)
+            J_bar = M_inv_JT @ Mx
+        return 0.5 * (Mx + Mx.transpose(-1, -2)), J_bar
 
     def mass(self, q) -> torch.Tensor:
-        """``Mx(q) = J⁻ᵀ M J⁻¹ (B, 6, 6)``, eq. (2)."""
+        """``Mx(q) (B, 6, 6)``, eq. (2): ``J⁻ᵀ M J⁻¹`` (``(J M⁻¹ Jᵀ)⁻¹`` for n > 6)."""
         q = self.joint._vec(q, "q")
-        return self._mass_from(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))
+        return self._inverses(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))[0]
 
     def coriolis(self, q, qd) -> torch.Tensor:
-        """``Bx(q, q̇) = [J⁻ᵀ B − Mx J̇] J⁻¹ (B, 6, 6)``, eq. (3)."""
+        """``Bx(q, q̇) = [J̄ᵀ B − Mx J̇] J̄ (B, 6, 6)``, eq. (3) (``J̄ = J⁻¹`` for n = 6)."""
         q = self.joint._vec(q, "q")
         qd = self.joint._vec(qd, "qd", q.shape[0])
         J = self.kinematics.jacobian(q)
-        Mx = self._mass_from(J, self.joint.mass_matrix_tensor(q))
-        inner = self._inv(J, self.joint.coriolis_matrix_tensor(q, qd), transpose=True) \
-            - Mx @ jacobian_dot_from_jacobian(J, qd)
-        return self._inv(J, inner.transpose(-1, -2), transpose=True).transpose(-1, -2)  # inner J⁻¹
+        Mx, J_bar = self._inverses(J, self.joint.mass_matrix_tensor(q))
+        inner = J_bar.transpose(-1, -2) @ self.joint.coriolis_matrix_tensor(q, qd) - Mx @ jacobian_dot_from_jacobian(
+            J, qd
+        )
+        return inner @ J_bar
 
     def coriolis_task(self, q, y) -> torch.Tensor:
         """``Bx(q, y) (B, 6, 6)`` as a function of a task velocity ``y (B, 6)`` (Property 3.2)."""
         q = self.joint._vec(q, "q")
         y = as_batch(y, "y", 6, dtype=self.dtype, device=self.joint.device, batch=q.shape[0])
-        return self.coriolis(q, self._inv(self.kinematics.jacobian(q), y))
+        J = self.kinematics.jacobian(q)
+        J_bar = self._inverses(J, self.joint.mass_matrix_tensor(q))[1]
+        return self.coriolis(q, (J_bar @ y.unsqueeze(-1)).squeeze(-1))
 
     def gravity(self, q) -> torch.Tensor:
-        """``gx(q) = J⁻ᵀ g (B, 6)``, eq. (4)."""
+        """``gx(q) = J̄ᵀ g (B, 6)``, eq. (4)."""
         q = self.joint._vec(q, "q")
-        return self._inv(self.kinematics.jacobian(q), self.joint.gravity(q), transpose=True)
+        J_bar = self._inverses(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))[1]
+        return (J_bar.transpose(-1, -2) @ self.joint.gravity(q).unsqueeze(-1)).squeeze(-1)
 
     def terms_tensor(self, q: torch.Tensor, qd: torch.Tensor, J: torch.Tensor | None = None) -> TaskSpaceTerms:
-        """All task-space terms at ``(q, q̇)``; ``Bx ẋ = J⁻ᵀ B q̇ − Mx J̇ q̇`` (eq. 3 times ẋ = J q̇)."""
+        """All task-space terms at ``(q, q̇)``; ``Bx ẋ = J̄ᵀ B q̇ − Mx J̇ q̇`` (eq. 3 times ẋ = J q̇)."""
         if J is None:
-            J = self.kinematics.chain().jacobian_tensor(q)
-        M = self.joint.mass_matrix_tensor(q)
-        Mx = self._mass_from(J, M)
+            J = self.kinematics.fk_jacobian_tensor(q)[2]
+        Mx, J_bar = self._inverses(J, self.joint.mass_matrix_tensor(q))
+        J_bar_T = J_bar.transpose(-1, -2)
         Jdqd = (jacobian_dot_from_jacobian(J, qd) @ qd.unsqueeze(-1)).squeeze(-1)
         zero = torch.zeros_like(q)
         Bqd = self.joint.rnea_tensor(q, qd, zero, gravity=False)
         g = self.joint.rnea_tensor(q, zero, zero, gravity=True)
-        Bx_xd = self._inv(J, Bqd, transpose=True) - (Mx @ Jdqd.unsqueeze(-1)).squeeze(-1)
-        return TaskSpaceTerms(Mx, Bx_xd, self._inv(J, g, transpose=True),
-                              self._inv(J, self.joint.friction_tensor(qd), transpose=True), J)
+
+        def task(v):
+            return (J_bar_T @ v.unsqueeze(-1)).squeeze(-1)
+
+        Bx_xd = task(Bqd) - (Mx @ Jdqd.unsqueeze(-1)).squeeze(-1)
+        return TaskSpaceTerms(Mx, Bx_xd, task(g), task(self.joint.friction_tensor(qd)), J)
 
     def terms(self, q, qd) -> TaskSpaceTerms:
         """:class:`TaskSpaceTerms` ``(Mx, Bx ẋ, gx, τx, J)`` at ``q (B,n) [rad]``, ``q̇ (B,n) [rad/s]``."""

@@ -2,15 +2,36 @@
 
 Every error the library raises on purpose derives from :class:`NNOSCError`, so a caller can
 catch the library's complaints without catching bugs. Each subclass also derives from the
-built-in exception a Python user would expect (``ValueError`` for bad values, ``FileNotFoundError``
-style problems as :class:`ModelFileError`, ...), so ``except ValueError`` keeps working.
+built-in exception a Python user would expect (``ValueError`` for bad values, ``OSError`` for a
+file that cannot be written, ...), so ``except ValueError`` keeps working. ``nnosc`` turns every
+one of them into a one-line message and exit status 2.
 """
 
 from __future__ import annotations
 
+__all__ = [
+    "NNOSCError",
+    "ShapeError",
+    "NonFiniteError",
+    "ModelFileError",
+    "SingularityError",
+    "ConfigError",
+    "StabilityError",
+    "TrajectoryError",
+    "CheckpointError",
+    "DivergenceError",
+    "OutputError",
+    "TuneError",
+]
+
 
 class NNOSCError(Exception):
-    """Base class of every error raised by torch_nnosc."""
+    """Base class of every error raised by torch_nnosc.
+
+    ``rows``: for an error of a batched step, the batch rows (robots) it concerns, else ``None``.
+    """
+
+    rows: list[int] | None = None
 
 
 class ShapeError(NNOSCError, ValueError):
@@ -18,11 +39,11 @@ class ShapeError(NNOSCError, ValueError):
 
 
 class NonFiniteError(NNOSCError, ValueError):
-    """A tensor holds NaN or Inf (a joint reading, a torque, a weight)."""
+    """A tensor holds NaN or Inf (a joint reading, a torque, a weight, a gain)."""
 
 
 class ModelFileError(NNOSCError, ValueError):
-    """The robot description (MJCF) is missing, unreadable or outside what the parser supports."""
+    """The robot description (MJCF/URDF) is missing, does not compile, or is not a serial arm."""
 
 
 class SingularityError(NNOSCError, ValueError):
@@ -49,15 +70,9 @@ class DivergenceError(NNOSCError, RuntimeError):
     """A closed-loop run exceeded its error bound or produced non-finite values."""
 
 
-__all__ = [
-    "NNOSCError",
-    "ShapeError",
-    "NonFiniteError",
-    "ModelFileError",
-    "SingularityError",
-    "ConfigError",
-    "StabilityError",
-    "TrajectoryError",
-    "CheckpointError",
-    "DivergenceError",
-]
+class OutputError(NNOSCError, OSError):
+    """An output file or folder cannot be created or written (checked before any work)."""
+
+
+class TuneError(NNOSCError, ValueError):
+    """A gain search cannot start or continue: a bad search space, storage or study."""

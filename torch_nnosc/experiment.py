@@ -3,48 +3,77 @@
 A *run* connects a plant and a controller at the control period for T seconds from the start
 pose at rest and records, from the plant's **ground truth** (never shown to the controller):
 ‖e_pos‖ [m] and ‖e_ori‖ (the rotation angle of Rd·Rᵀ) at every step, the desired and the actual
-tool position, the applied torques, the saturation, the weight norms ‖Ŵ_p‖, ‖V̂_p‖, and — at a
+tool position, the commanded torques, saturation, the weight norms ‖Ŵ_p‖, ‖V̂_p‖, and — at a
 stride — how far the networks' estimates are from the model (‖ĝx − gx‖/‖gx‖, ‖M̂x − Mx‖/‖Mx‖, and
 ‖(ĝx + τ̂x) − (gx + τx)‖/‖gx + τx‖, since with identical hidden nodes ĝx and τ̂x learn together).
+
+The loop itself does only what each step needs (controller, plant, one copy of the true tool
+pose into a preallocated chunk, the divergence check); errors, saturation and torque steps are
+computed a chunk at a time, torques, weight norms and logs at the recording stride.
 
 A *warm-up* is N passes (each a run from the start pose at rest, weights carried over); the
 *measured run* follows with the weights learned so far (adaptation on unless configured off).
 :func:`run_table1` does that for the three controllers and returns Table 1 next to the paper's.
 
-Divergence never fills a log with NaN: a run stops when ‖e_pos‖ exceeds
-``run.divergence_bound_m`` or the controller/plant raises (non-finite values, a singular
-Jacobian), and reports ``status = "diverged"`` with the time and the reason.
+Divergence never fills a log with NaN: a robot whose ‖e_pos‖ exceeds ``run.divergence_bound_m``
+is marked diverged at that time (its metrics stop there); the run stops when every robot has
+diverged or when the controller/plant raises (non-finite values, a singular Jacobian), and
+reports ``status = "diverged"`` with the time and the reason.
+
+Payload: when the plant picks up a payload at ``payload_at > 0``, the metrics give the error
+level before the step (max ‖e_pos‖ over the second before it), the peak after it, the recovery
+time (until ‖e_pos‖ is back within 2× the level for good) and the lasting error (max over the
+last trajectory period of the run).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
+import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import torch
 
+from .build import build_controller, build_plant, build_trajectory
 from .config import ExperimentConfig, config_to_dict
 from .controllers import TaskSpaceController
 from .dynamics import TaskSpaceDynamics
 from .errors import NNOSCError
-from .factory import build_controller, build_plant, build_trajectory
+from .kinematics import Kinematics, rotation_angle
+from .linalg import jacobian_inverse_tensor
 from .logger import NullLogger, RunLogger
+from .targets import TaskTarget
 from .trajectory import Trajectory
 
-__all__ = ["RunMetrics", "RunRecord", "closed_loop_run", "Experiment", "run_table1", "format_table1",
-           "PAPER_TABLE1"]
+__all__ = [
+    "RunMetrics",
+    "RunRecord",
+    "closed_loop_run",
+    "Experiment",
+    "run_table1",
+    "format_table1",
+    "PAPER_TABLE1",
+    "LABELS",
+]
+
+log = logging.getLogger(__name__)
 
 PAPER_TABLE1 = {  # Soewandito, Oetomo & Ang (2010), Table 1, real PUMA 560
     "lagrangian": {"max_pos_mm": 7.90, "max_ori_deg": 11.16},
     "nn_filtered": {"max_pos_mm": 28.80, "max_ori_deg": 7.83},
     "nn_observer": {"max_pos_mm": 6.80, "max_ori_deg": 6.58},
 }
-LABELS = {"lagrangian": "Lagrangian inverse dynamics", "nn_filtered": "NN with filtered velocity",
-          "nn_observer": "NN with velocity observer"}
+LABELS = {
+    "lagrangian": "Lagrangian inverse dynamics",
+    "nn_filtered": "NN with filtered velocity",
+    "nn_observer": "NN with velocity observer",
+}
+_CHUNK = 512  # steps of true tool poses held before their errors are computed
 
 
 @dataclass
@@ -61,8 +90,12 @@ class RunMetrics:
     max_pos_mm_after_first_period: float = math.nan
     rms_pos_mm_after_first_period: float = math.nan
     max_ori_deg_after_first_period: float = math.nan
-    saturation_fraction: float = 0.0  # share of steps with any joint at its torque limit
-    max_torque_step: float = 0.0  # largest |τ[k] − τ[k−1]| after the first period [N m]
+    saturation_fraction: float = 0.0  # share of steps with any joint commanded beyond its torque limit
+    max_torque_step: float = 0.0  # largest |τ[k] − τ[k−1]| of the commanded torques after the first period [N m]
+    diverged_robots: int = 0  # robots of the batch that crossed the divergence bound
+    per_robot_max_pos_mm: list = field(default_factory=list)  # (B,) max ‖e_pos‖ of each robot
+    null_space_max_rad: float = math.nan  # redundant arm: max |(I − J⁺J)(q − q_home)| of any joint [rad]
+    payload: dict = field(default_factory=dict)  # level_mm, peak_mm, recovery_s, lasting_mm (payload_at > 0)
     weight_norms: dict = field(default_factory=dict)  # final ‖Ŵ_p‖, ‖V̂_p‖
     model_error: dict = field(default_factory=dict)  # g_rel_mean/max, M_rel_mean/max, g_plus_tau_rel_mean
     wall_seconds: float = 0.0
@@ -70,10 +103,15 @@ class RunMetrics:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, data: dict) -> RunMetrics:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
 
 @dataclass
 class RunRecord:
-    """Time series of one run; arrays are batch-last: ``(n, B)`` or ``(n, B, k)``."""
+    """Time series of one run; arrays are time-first: ``(n, B)`` or ``(n, B, k)``."""
 
     metrics: RunMetrics
     t: np.ndarray  # (n,) [s]
@@ -82,140 +120,288 @@ class RunRecord:
     p_desired: np.ndarray  # (n, 3) [m]
     p_actual: np.ndarray  # (n, B, 3) [m]
     stride_t: np.ndarray  # (m,) [s]
-    torque: np.ndarray  # (m, B, 6) [N m], applied (after saturation)
+    torque: np.ndarray  # (m, B, n_dof) [N m], commanded (before saturation)
     weight_norms: dict  # name -> (m, B)
     model_t: np.ndarray  # (k,) [s]
     g_rel: np.ndarray  # (k, B)
     M_rel: np.ndarray  # (k, B)
 
 
-def _rotation_angle_np(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    cos = (np.einsum("...ij,...ij->...", Ra, Rb) - 1.0) * 0.5
-    sin = 0.5 * np.linalg.norm(np.cross(Rb, Ra, axis=-2).sum(axis=-1), axis=-1)
-    return np.arctan2(sin, np.clip(cos, -1.0, 1.0))
-
-
-def closed_loop_run(plant, controller: TaskSpaceController, trajectory: Trajectory, seconds: float, q0=None, *,
-                    logger: RunLogger | None = None, step_offset: int = 0, stride: int = 10, model_stride: int = 0,
-                    divergence_bound_m: float = 0.1, progress: Callable[[int, int, float], None] | None = None,
-                    progress_every: int = 200) -> RunRecord:
+def closed_loop_run(
+    plant,
+    controller: TaskSpaceController,
+    trajectory: Trajectory,
+    seconds: float,
+    q0=None,
+    *,
+    logger: RunLogger | None = None,
+    step_offset: int = 0,
+    stride: int = 10,
+    model_stride: int = 0,
+    divergence_bound_m: float = 0.1,
+    progress: Callable[[int, int, float], None] | None = None,
+    progress_every: int = 200,
+) -> RunRecord:
     """Run ``controller`` on ``plant`` along ``trajectory`` for ``seconds`` from ``q0`` at rest.
 
     Args:
-        plant: a :class:`~torch_nnosc.sim.PumaPlant` (or anything with its interface).
+        plant: a :class:`~torch_nnosc.sim.Plant` (or anything with its interface).
+        controller: called as ``controller(q_measured, target)``; reset here (weights kept).
         stride: record torques and weight norms (and log) every ``stride`` steps.
         model_stride: compare the networks' ĝx, M̂x with the model every ``model_stride`` steps (0: off).
-        divergence_bound_m: stop with ``status="diverged"`` once ‖e_pos‖ exceeds it.
+        divergence_bound_m: a robot whose ‖e_pos‖ exceeds it is marked diverged.
         progress: ``progress(steps_done, steps_total, current ‖e_pos‖ [mm])`` every ``progress_every`` steps.
     """
     logger = logger or NullLogger()
     dt = plant.control_period
     n = int(round(seconds / dt))
-    B = plant.batch_size
+    B, n_dof = plant.batch_size, plant.robot.n_dof
     t = np.arange(n) * dt
-    target_all = trajectory.sample(torch.from_numpy(t))
-    p_des = target_all.p.numpy()
-    R_des = target_all.R.numpy()
-    target_all = type(target_all)(*(x.to(dtype=controller.dtype, device=controller.device) for x in target_all))
+    samples = trajectory.sample(torch.from_numpy(t))
+    p_des, R_des = samples.p.numpy(), samples.R
+    targets = samples.to(controller.dtype, controller.device)
+    # contiguous (1, ...) views, one C call per field (TaskTarget.row per step costs ~30 µs)
+    rows = [TaskTarget(*parts) for parts in zip(*(x.unsqueeze(1).unbind(0) for x in targets), strict=True)]
     has_nets = hasattr(controller, "networks")
-    model = TaskSpaceDynamics(dtype=torch.float64) if (model_stride and has_nets) else None
+    model = (
+        TaskSpaceDynamics(plant.robot, dtype=torch.float64, check_singular=False)
+        if (model_stride and has_nets)
+        else None
+    )
 
     p_act = np.full((n, B, 3), np.nan)
-    R_act = np.full((n, B, 3, 3), np.nan)
+    e_pos = np.full((n, B), np.nan)
+    e_ori = np.full((n, B), np.nan)
+    R_chunk = np.zeros((_CHUNK, B, 3, 3))
+    tau_chunk = np.zeros((_CHUNK + 1, B, n_dof))  # row 0: the last command of the previous chunk
+    q_chunk = np.zeros((_CHUNK, B, n_dof)) if plant.robot.is_redundant else None
+    null_kin = Kinematics(plant.robot) if q_chunk is not None else None
     m = (n + stride - 1) // stride
     stride_t = np.arange(m) * stride * dt
-    torque = np.full((m, B, 6), np.nan)
-    norms = {}
-    k_model = (n + model_stride - 1) // model_stride if model else 0
+    torque = np.full((m, B, n_dof), np.nan)
+    norms: dict[str, np.ndarray] = {}
+    k_model = (n + model_stride - 1) // model_stride if model is not None else 0
     model_t = np.arange(k_model) * (model_stride or 1) * dt
-    g_rel = np.full((k_model, B), np.nan)
-    M_rel = np.full((k_model, B), np.nan)
-    gt_rel = np.full((k_model, B), np.nan)
-    saturated = np.zeros((n, B), dtype=bool)
-    tau_prev, max_step = None, np.zeros(B)
+    g_rel, M_rel, gt_rel = (np.full((k_model, B), np.nan) for _ in range(3))
+    stats = {"sat_rows": np.zeros(B), "max_step": np.zeros(B), "null_dev": 0.0}
+    limit = plant.torque_limit
     first_period = int(round(trajectory.period / dt))
+    diverged_at = np.full(B, n)  # step at which each robot crossed the bound (n: never)
+    q_home = plant.robot.keyframe("home")
     status, message, done = "ok", "", n
 
     q = plant.reset(q0)
     controller.reset()
+    if n:
+        rows[0] = controller._check_target(rows[0])  # the strict path below takes what forward would
+        q = q.to(device=controller.device, dtype=controller.dtype).contiguous()
     wall0 = time.perf_counter()
-    sat_window = np.zeros(B)
-    for k in range(n):
-        p_act[k], R_act[k] = plant.ee_pose_ground_truth(as_numpy=True)
-        err_now = np.linalg.norm(p_des[k] - p_act[k], axis=-1)
-        if not np.all(np.isfinite(err_now)) or np.any(err_now > divergence_bound_m):
-            status, done = "diverged", k
-            message = (f"position error {float(np.nanmax(err_now)) * 1e3:.1f} mm exceeds the divergence bound "
-                       f"{divergence_bound_m * 1e3:.0f} mm at t = {k * dt:.3f} s")
-            break
-        try:
-            tau = controller(q, target_all.row(k, B))
-            q = plant.step(tau)
-        except NNOSCError as exc:
-            status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
-            break
-        saturated[k] = plant.saturated.any(axis=1)
-        sat_window += saturated[k]
-        applied = plant.applied_torque
-        if tau_prev is not None and k >= first_period:
-            max_step = np.maximum(max_step, np.abs(applied - tau_prev).max(axis=1))
-        tau_prev = applied.copy()
-        if k % stride == 0:
-            i = k // stride
-            torque[i] = applied
-            scalars = {"error/pos_mm": float(err_now.max()) * 1e3,
-                       "torque/saturation_fraction": float(sat_window.max()) / (stride if k else 1)}
-            sat_window[:] = 0
-            if has_nets:
-                for name, value in controller.networks.weight_norms().items():
-                    arr = norms.setdefault(name, np.full((m, B), np.nan))
-                    arr[i] = value.detach().cpu().numpy()
-                    scalars[f"weights/{name}"] = float(arr[i].max())
-            scalars["error/ori_deg"] = math.degrees(float(_rotation_angle_np(R_des[k], R_act[k]).max()))
-            logger.scalars(scalars, step_offset + k)
-        if model is not None and k % model_stride == 0:
-            truth = plant.ground_truth()
-            terms = model.terms_tensor(truth.q.double().cpu(), truth.qd.double().cpu())
-            est = controller.last_terms
-            gh, Mh, th = est.g.double().cpu(), est.M.double().cpu(), est.tau.double().cpu()
-            j = k // model_stride
-            g_rel[j] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).numpy()
-            M_rel[j] = ((Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)).numpy()
-            both = terms.gx + terms.tau_x
-            gt_rel[j] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).numpy()
-        if progress is not None and (k % progress_every == 0 or k == n - 1):
-            progress(k + 1, n, float(err_now.max()) * 1e3)
+
+    def finish_chunk(start: int, stop: int, poses: int | None = None) -> None:
+        """Errors, saturation and torque steps of the steps ``start:stop`` (orientation errors of
+        ``poses`` steps, default the same), vectorised."""
+        c = stop - start
+        p = c if poses is None else poses
+        if p > 0:
+            e_ori[start : start + p] = rotation_angle(
+                R_des[start : start + p, None], torch.from_numpy(R_chunk[:p])
+            ).numpy()
+        if c <= 0:
+            return
+        taus = tau_chunk[1 : c + 1]
+        stats["sat_rows"] += (np.abs(taus) > limit).any(axis=2).sum(axis=0)
+        steps = np.abs(np.diff(tau_chunk[: c + 1], axis=0)).max(axis=2)  # (c, B): |τ[k] − τ[k−1]|
+        first = max(first_period - start, 0)
+        if first < c:
+            np.maximum(stats["max_step"], steps[first:].max(axis=0), out=stats["max_step"])
+        tau_chunk[0] = tau_chunk[c]
+        if q_chunk is not None:  # the posture error's null-space part, (I − J⁺J)(q − q_home)
+            qs = torch.from_numpy(q_chunk[:c].reshape(-1, n_dof))
+            J = null_kin.jacobian(qs)
+            J_inv, _ = jacobian_inverse_tensor(J)
+            dq = (qs - torch.from_numpy(q_home)).unsqueeze(-1)
+            null = dq - J_inv @ (J @ dq)
+            stats["null_dev"] = max(stats["null_dev"], float(null.abs().max()))
+
+    chunk_start = 0
+    held_seen = 0
+    hold_before = controller.hold_failed_rows
+    controller.hold_failed_rows = B > 1  # one robot's failed step must not stop the others
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # as in a real-time loop: collector passes over the run's many small tensors cost more than steps
+    try:
+        for k in range(n):
+            j = k - chunk_start
+            if j == _CHUNK:
+                finish_chunk(chunk_start, k)
+                chunk_start, j = k, 0
+            plant.ee_pose_into(p_act[k], R_chunk[j])
+            d = p_act[k] - p_des[k]
+            err = np.sqrt(np.einsum("bi,bi->b", d, d))
+            e_pos[k] = err
+            if not (err <= divergence_bound_m).all():  # NaN counts as over
+                new = ~(err <= divergence_bound_m) & (diverged_at == n)
+                if new.any():
+                    diverged_at[new] = k
+                    worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.inf
+                    message = (
+                        f"position error {worst * 1e3:.1f} mm exceeds the divergence bound "
+                        f"{divergence_bound_m * 1e3:.0f} mm at t = {k * dt:.3f} s (robots "
+                        f"{np.flatnonzero(diverged_at < n)[:8].tolist()})"
+                    )
+                if (diverged_at < n).all():
+                    status, done = "diverged", k
+                    break
+            try:
+                tau = controller.step_tensor(q, rows[k])
+            except NNOSCError as exc:  # a batch of one (or an error without rows): the run stops
+                status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
+                bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
+                diverged_at[[r for r in bad if diverged_at[r] == n]] = k
+                break
+            if controller.held_events != held_seen:  # a robot's step failed: it is held, the others go on
+                held_seen = controller.held_events
+                newly = controller.held_rows.cpu().numpy() & (diverged_at == n)
+                if newly.any():
+                    diverged_at[newly] = k
+                    message = (
+                        f"control step failed at t = {k * dt:.3f} s for robots {np.flatnonzero(newly)[:8].tolist()}"
+                    )
+                if (diverged_at < n).all():
+                    status, done = "diverged", k
+                    break
+            try:
+                q = plant.step(tau)
+            except NNOSCError as exc:
+                bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
+                diverged_at[[r for r in bad if diverged_at[r] == n]] = k
+                if B > 1 and exc.rows and not (diverged_at < n).all():
+                    # MuJoCo reset the diverged simulations and stepped the others: go on without them
+                    message = f"simulation of robots {exc.rows[:8]} diverged at t = {k * dt:.3f} s"
+                    q = plant.measure()
+                else:
+                    status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
+                    break
+            if q.dtype != controller.dtype or q.device != controller.device:
+                q = q.to(device=controller.device, dtype=controller.dtype)
+            plant.commanded_torque_into(tau_chunk[j + 1])
+            if q_chunk is not None:
+                plant.joint_positions_into(q_chunk[j])
+            if k % stride == 0:
+                i = k // stride
+                torque[i] = tau_chunk[j + 1]
+                scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
+                if has_nets:
+                    for name, value in controller.networks.weight_norms().items():
+                        arr = norms.setdefault(name, np.full((m, B), np.nan))
+                        arr[i] = value.detach().cpu().numpy()
+                        scalars[f"weights/{name}"] = float(arr[i].max())
+                logger.scalars(scalars, step_offset + k)
+            if model is not None and k % model_stride == 0:
+                truth = plant.ground_truth()
+                terms = model.terms_tensor(truth.q.double().cpu(), truth.qd.double().cpu())
+                est = controller.last_terms
+                gh, Mh, th = est.g.double().cpu(), est.M.double().cpu(), est.tau.double().cpu()
+                jm = k // model_stride
+                g_rel[jm] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).numpy()
+                M_rel[jm] = ((Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)).numpy()
+                both = terms.gx + terms.tau_x
+                gt_rel[jm] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).numpy()
+            if progress is not None and (k % progress_every == 0 or k == n - 1):
+                progress(k + 1, n, float(np.nanmax(err)) * 1e3)
+    finally:
+        controller.hold_failed_rows = hold_before
+        if gc_was_enabled:
+            gc.enable()
+    # a break leaves step `done` with a recorded pose but without a torque
+    last = n if status == "ok" else done
+    finish_chunk(chunk_start, last, min(done + 1, n) - chunk_start if status != "ok" else None)
     wall = time.perf_counter() - wall0
 
-    e_pos = np.linalg.norm(p_des[:, None, :] - p_act, axis=-1)
-    e_ori = _rotation_angle_np(R_des[:, None], R_act)
-    metrics = _summarise(e_pos[:done], e_ori[:done], saturated[:done], first_period, dt)
+    # per robot: errors up to its divergence; the log of the ori error at the recorded stride
+    valid = np.arange(n)[:, None] < diverged_at[None, :]
+    ep, eo = np.where(valid, e_pos, np.nan), np.where(valid, e_ori, np.nan)
+    for i in range(0, min(done, n), stride):
+        logger.scalars({"error/ori_deg": math.degrees(float(np.nanmax(eo[i])))}, step_offset + i)
+    metrics = _summarise(ep[:done], eo[:done], first_period)
     metrics.status, metrics.message, metrics.seconds, metrics.wall_seconds = status, message, done * dt, wall
-    metrics.max_torque_step = float(max_step.max())
+    if status == "ok" and (diverged_at < n).any():
+        metrics.status = "diverged"
+    metrics.diverged_robots = int((diverged_at < n).sum())
+    metrics.saturation_fraction = float(stats["sat_rows"].max() / max(done, 1))
+    metrics.max_torque_step = float(stats["max_step"].max())
+    if q_chunk is not None:
+        metrics.null_space_max_rad = stats["null_dev"]
+    payload_at = float(getattr(plant, "payload_at", 0.0))
+    if getattr(plant, "payload_mass", 0.0) > 0 and 0 < payload_at < done * dt:
+        metrics.payload = _payload_metrics(ep[:done], dt, payload_at, trajectory.period)
     if has_nets:
         metrics.weight_norms = {k: float(v.max()) for k, v in controller.networks.weight_norms().items()}
     if model is not None and np.isfinite(g_rel).any():
-        metrics.model_error = {"g_rel_mean": float(np.nanmean(g_rel)), "g_rel_max": float(np.nanmax(g_rel)),
-                               "M_rel_mean": float(np.nanmean(M_rel)), "M_rel_max": float(np.nanmax(M_rel)),
-                               "g_plus_tau_rel_mean": float(np.nanmean(gt_rel))}
+        metrics.model_error = {
+            "g_rel_mean": float(np.nanmean(g_rel)),
+            "g_rel_max": float(np.nanmax(g_rel)),
+            "M_rel_mean": float(np.nanmean(M_rel)),
+            "M_rel_max": float(np.nanmax(M_rel)),
+            "g_plus_tau_rel_mean": float(np.nanmean(gt_rel)),
+        }
     return RunRecord(metrics, t, e_pos, e_ori, p_des, p_act, stride_t, torque, norms, model_t, g_rel, M_rel)
 
 
-def _summarise(e_pos, e_ori, saturated, first_period, dt) -> RunMetrics:
+def _summarise(e_pos: np.ndarray, e_ori: np.ndarray, first_period: int) -> RunMetrics:
     m = RunMetrics()
-    if len(e_pos) == 0:
+    if len(e_pos) == 0 or not np.isfinite(e_pos).any():
         return m
-    m.max_pos_mm = float(e_pos.max()) * 1e3
-    m.rms_pos_mm = float(np.sqrt((e_pos**2).mean(axis=0)).max()) * 1e3
-    m.max_ori_deg = math.degrees(float(e_ori.max()))
-    m.rms_ori_deg = math.degrees(float(np.sqrt((e_ori**2).mean(axis=0)).max()))
-    if len(e_pos) > first_period:
-        after_p, after_o = e_pos[first_period:], e_ori[first_period:]
-        m.max_pos_mm_after_first_period = float(after_p.max()) * 1e3
-        m.rms_pos_mm_after_first_period = float(np.sqrt((after_p**2).mean(axis=0)).max()) * 1e3
-        m.max_ori_deg_after_first_period = math.degrees(float(after_o.max()))
-    m.saturation_fraction = float(saturated.mean(axis=0).max())
+    with np.errstate(invalid="ignore"), _quiet_nan():
+        m.per_robot_max_pos_mm = (np.nanmax(e_pos, axis=0) * 1e3).tolist()
+        m.max_pos_mm = float(np.nanmax(e_pos)) * 1e3
+        m.rms_pos_mm = float(np.nanmax(np.sqrt(np.nanmean(e_pos**2, axis=0)))) * 1e3
+        m.max_ori_deg = math.degrees(float(np.nanmax(e_ori)))
+        m.rms_ori_deg = math.degrees(float(np.nanmax(np.sqrt(np.nanmean(e_ori**2, axis=0)))))
+        if len(e_pos) > first_period and np.isfinite(e_pos[first_period:]).any():
+            after_p, after_o = e_pos[first_period:], e_ori[first_period:]
+            m.max_pos_mm_after_first_period = float(np.nanmax(after_p)) * 1e3
+            m.rms_pos_mm_after_first_period = float(np.nanmax(np.sqrt(np.nanmean(after_p**2, axis=0)))) * 1e3
+            m.max_ori_deg_after_first_period = math.degrees(float(np.nanmax(after_o)))
     return m
+
+
+class _quiet_nan:
+    """Silence numpy's all-NaN-slice warnings (a robot that diverged at once has none)."""
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        self._ctx.__exit__(*exc)
+
+
+def _payload_metrics(e_pos: np.ndarray, dt: float, payload_at: float, period: float) -> dict:
+    """Recovery after the payload step, worst robot: level before (max over the preceding
+    second), peak after, time until ‖e_pos‖ stays within 2× the level, lasting error."""
+    k0 = max(int(round(payload_at / dt)), 1)  # at least the first step before it
+    before = e_pos[max(0, k0 - int(round(1.0 / dt))) : k0]
+    after = e_pos[k0:]
+    with _quiet_nan():
+        level = np.nanmax(before, axis=0)  # (B,)
+        over = after > 2.0 * level[None, :]
+        last_over = np.array(
+            [np.flatnonzero(over[:, b]).max() + 1 if over[:, b].any() else 0 for b in range(over.shape[1])]
+        )
+        recovered = last_over < len(after)  # the error is back within 2x before the run ends
+        recovery = np.where(recovered, last_over * dt, np.inf)
+        tail = e_pos[max(k0, len(e_pos) - int(round(period / dt))) :]
+        return {
+            "payload_at_s": payload_at,
+            "level_mm": float(np.nanmax(level)) * 1e3,
+            "peak_mm": float(np.nanmax(after)) * 1e3,
+            "recovery_s": float(recovery.max()) if recovered.all() else None,
+            "lasting_mm": float(np.nanmax(tail)) * 1e3,
+        }
 
 
 class Experiment:
@@ -225,7 +411,9 @@ class Experiment:
     built, so a bad path fails before any simulation with a :class:`~torch_nnosc.errors.TrajectoryError`.
     """
 
-    def __init__(self, cfg: ExperimentConfig, controller: TaskSpaceController | None = None, batch_size: int = 1):
+    def __init__(
+        self, cfg: ExperimentConfig, controller: TaskSpaceController | None = None, batch_size: int | None = None
+    ):
         self.cfg = cfg
         torch.set_num_threads(cfg.run.threads)
         self.controller = build_controller(cfg, batch_size) if controller is None else controller
@@ -234,17 +422,33 @@ class Experiment:
         self.plant = build_plant(cfg, self.controller.batch_size)
         self.steps_per_pass = int(round(cfg.warmup.seconds / cfg.plant.control_period))
 
-    def run(self, seconds: float | None = None, logger: RunLogger | None = None, step_offset: int = 0,
-            progress=None) -> RunRecord:
+    def run(
+        self, seconds: float | None = None, logger: RunLogger | None = None, step_offset: int = 0, progress=None
+    ) -> RunRecord:
         """One run from the start pose at rest (weights carried over from earlier runs)."""
         lg = self.cfg.logging
-        return closed_loop_run(self.plant, self.controller, self.trajectory,
-                               self.cfg.warmup.seconds if seconds is None else seconds, self.q0, logger=logger,
-                               step_offset=step_offset, stride=lg.stride, model_stride=lg.model_stride,
-                               divergence_bound_m=self.cfg.run.divergence_bound_m, progress=progress)
+        return closed_loop_run(
+            self.plant,
+            self.controller,
+            self.trajectory,
+            self.cfg.warmup.seconds if seconds is None else seconds,
+            self.q0,
+            logger=logger,
+            step_offset=step_offset,
+            stride=lg.stride,
+            model_stride=lg.model_stride,
+            divergence_bound_m=self.cfg.run.divergence_bound_m,
+            progress=progress,
+        )
 
-    def warmup(self, passes: int | None = None, start_pass: int = 0, logger: RunLogger | None = None,
-               on_pass: Callable[[int, RunRecord], None] | None = None, progress_factory=None) -> list[RunRecord]:
+    def warmup(
+        self,
+        passes: int | None = None,
+        start_pass: int = 0,
+        logger: RunLogger | None = None,
+        on_pass: Callable[[int, RunRecord], None] | None = None,
+        progress_factory=None,
+    ) -> list[RunRecord]:
         """Warm-up passes ``start_pass .. passes-1``; ``on_pass(index, record)`` after each (checkpoints).
 
         Stops early if a pass diverges. The Lagrangian baseline does not learn; its passes still run.
@@ -266,59 +470,103 @@ class Experiment:
 def _log_pass(logger: RunLogger | None, prefix: str, index: int, m: RunMetrics) -> None:
     if logger is None:
         return
-    logger.scalars({f"{prefix}/max_pos_mm": m.max_pos_mm, f"{prefix}/max_ori_deg": m.max_ori_deg,
-                    f"{prefix}/rms_pos_mm": m.rms_pos_mm, f"{prefix}/saturation_fraction": m.saturation_fraction},
-                   index)
+    logger.scalars(
+        {
+            f"{prefix}/max_pos_mm": m.max_pos_mm,
+            f"{prefix}/max_ori_deg": m.max_ori_deg,
+            f"{prefix}/rms_pos_mm": m.rms_pos_mm,
+            f"{prefix}/saturation_fraction": m.saturation_fraction,
+        },
+        index,
+    )
     logger.flush()
 
 
-def run_table1(configs: dict[str, ExperimentConfig], progress_factory=None, log=print) -> dict:
+def run_table1(
+    configs: dict[str, ExperimentConfig], progress_factory=None, report: Callable[[str], None] | None = log.info
+) -> dict:
     """Warm up and measure every controller of ``configs`` (name -> config); Table 1 as a dict.
 
     Returns ``{"controllers": {name: {"max_pos_mm", "max_ori_deg", "rms_pos_mm", "status",
-    "measured": metrics, "passes": [metrics, ...]}}, "paper": PAPER_TABLE1, "wall_seconds": s}``.
+    "payload", "measured": metrics, "passes": [metrics, ...]}}, "paper": PAPER_TABLE1, "wall_seconds": s}``.
     Learning controllers get ``warmup.passes`` passes; the Lagrangian baseline (nothing to learn)
     goes straight to its measured run.
     """
-    out = {"controllers": {}, "paper": PAPER_TABLE1}
+    out: dict = {"controllers": {}, "paper": PAPER_TABLE1}
     wall0 = time.perf_counter()
     for name, cfg in configs.items():
         exp = Experiment(cfg)
         passes = 0 if cfg.controller.type == "lagrangian" else cfg.warmup.passes
 
         def on_pass(i, rec, _name=name, _passes=passes):
-            if log:
+            if report:
                 m = rec.metrics
-                log(f"{_name}: pass {i + 1}/{_passes}: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
+                report(
+                    f"{_name}: pass {i + 1}/{_passes}: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
                     f"after first period {m.max_pos_mm_after_first_period:.2f} mm, "
-                    f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}")
+                    f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}"
+                )
 
-        records = exp.warmup(passes, on_pass=on_pass,
-                             progress_factory=(lambda i, n, _name=name: progress_factory(_name, i, n))
-                             if progress_factory else None)
+        records = exp.warmup(
+            passes,
+            on_pass=on_pass,
+            progress_factory=(lambda i, n, _name=name: progress_factory(_name, i, n)) if progress_factory else None,
+        )
         diverged = records and records[-1].metrics.status != "ok"
-        measured = records[-1] if diverged else exp.run(
-            progress=progress_factory(name, passes, passes) if progress_factory else None)
+        measured = (
+            records[-1]
+            if diverged
+            else exp.run(progress=progress_factory(name, passes, passes) if progress_factory else None)
+        )
         m = measured.metrics
         out["controllers"][name] = {
-            "type": cfg.controller.type, "max_pos_mm": m.max_pos_mm, "max_ori_deg": m.max_ori_deg,
-            "rms_pos_mm": m.rms_pos_mm, "status": m.status, "measured": m.to_dict(),
-            "passes": [r.metrics.to_dict() for r in records], "config": config_to_dict(cfg)}
-        if log:
-            log(f"{name}: measured run: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
-                f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}")
+            "type": cfg.controller.type,
+            "robot": exp.plant.robot.name,
+            "max_pos_mm": m.max_pos_mm,
+            "max_ori_deg": m.max_ori_deg,
+            "rms_pos_mm": m.rms_pos_mm,
+            "status": m.status,
+            "payload": m.payload,
+            "null_space_max_rad": m.null_space_max_rad,
+            "measured": m.to_dict(),
+            "passes": [r.metrics.to_dict() for r in records],
+            "config": config_to_dict(cfg),
+        }
+        if report:
+            report(
+                f"{name}: measured run: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
+                f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}"
+            )
     out["wall_seconds"] = time.perf_counter() - wall0
     return out
 
 
 def format_table1(result: dict) -> str:
-    """Table 1 (max errors of the measured run) beside the paper's real-robot figures."""
-    rows = ["| controller | max ‖e_pos‖ (mm) | max ‖e_ori‖ (deg) | RMS ‖e_pos‖ (mm) | paper (mm / deg) |",
-            "|---|---|---|---|---|"]
-    for name, r in result["controllers"].items():
-        paper = PAPER_TABLE1.get(r.get("type", name), {})
+    """Table 1 (max errors of the measured run) beside the paper's real-robot figures, with the
+    payload recovery columns when a payload was picked up."""
+    ctrls = result["controllers"]
+    with_payload = any(r.get("payload") for r in ctrls.values())
+    head = "| controller | max ‖e_pos‖ (mm) | max ‖e_ori‖ (deg) | RMS ‖e_pos‖ (mm) | paper (mm / deg) |"
+    rule = "|---|---|---|---|---|"
+    if with_payload:
+        head += " payload peak (mm) | recovery (s) | lasting (mm) |"
+        rule += "---|---|---|"
+    rows = [head, rule]
+    for name, r in ctrls.items():
+        kind = r.get("type", name)
+        paper = PAPER_TABLE1.get(kind, {}) if r.get("robot", "puma560") == "puma560" else {}
         ref = f"{paper['max_pos_mm']:.2f} / {paper['max_ori_deg']:.2f}" if paper else "-"
         flag = "" if r["status"] == "ok" else " (diverged)"
-        rows.append(f"| {LABELS.get(r.get('type', name), name)}{flag} | {r['max_pos_mm']:.2f} | "
-                    f"{r['max_ori_deg']:.3f} | {r['rms_pos_mm']:.2f} | {ref} |")
+        row = (
+            f"| {LABELS.get(kind, name)}{flag} | {r['max_pos_mm']:.2f} | {r['max_ori_deg']:.3f} | "
+            f"{r['rms_pos_mm']:.2f} | {ref} |"
+        )
+        if with_payload:
+            p = r.get("payload") or {}
+            rec = p.get("recovery_s")
+            row += (
+                f" {p.get('peak_mm', math.nan):.2f} | {'not recovered' if rec is None else f'{rec:.2f}'} | "
+                f"{p.get('lasting_mm', math.nan):.2f} |"
+            )
+        rows.append(row)
     return "\n".join(rows)

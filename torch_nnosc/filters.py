@@ -5,11 +5,13 @@
 
 ``order`` identical first-order sections are cascaded (order 2 is a critically damped
 second-order low-pass with −3 dB at about 0.64 f_c). ``α`` is the exact zero-order-hold
-discretisation of ``1 / (1 + s / (2π f_c))``. With the PUMA's encoders one count per 1 ms is a
-velocity step of ~0.1 rad/s on joint 1, so the filter's cutoff trades lag against that noise.
+discretisation of ``1 / (1 + s / (2π f_c))``; the cut-off may differ per robot. With the PUMA's
+encoders one count per 1 ms is a velocity step of ~0.1 rad/s on joint 1, so the filter's
+cut-off trades lag against that noise.
 
-The first sample after :meth:`reset` initialises the previous reading, so the estimate starts at
-zero (the arm starts at rest).
+The first sample after :meth:`BackwardDifferenceFilter.reset` initialises the previous reading, so
+the estimate starts at zero (the arm starts at rest). :func:`filter_step` is the pure step that
+the controllers' kernels use; the module holds the state in buffers.
 """
 
 from __future__ import annotations
@@ -19,25 +21,65 @@ import math
 import torch
 from torch import nn
 
+from ._checks import finite_number, gain_tensor, positive_int
+from .choices import FilterOrder, check_choice
 from .errors import ConfigError
 
-__all__ = ["BackwardDifferenceFilter"]
+__all__ = ["BackwardDifferenceFilter", "filter_step", "filter_alpha"]
+
+
+def filter_alpha(cutoff_hz: torch.Tensor, dt: float) -> torch.Tensor:
+    """``α = 1 − exp(−2π f_c dt)`` per robot, ``(B, 1)`` for a cut-off ``(B, 1) [Hz]``."""
+    return torch.tensor(
+        [[1.0 - math.exp(-2.0 * math.pi * float(f) * dt)] for f in cutoff_hz.flatten()], dtype=torch.float64
+    )
+
+
+def filter_step(
+    q: torch.Tensor,
+    q_prev: torch.Tensor,
+    stages: torch.Tensor,
+    initialized: torch.Tensor,
+    alpha: torch.Tensor,
+    dt: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One reading ``q (B, n)`` through the filter: ``(q̇ (B, n), q_prev', stages', initialized')``.
+
+    ``stages (order, B, n)`` holds each section's output, ``alpha (B, 1)``.
+    """
+    prev = torch.where(initialized[:, None], q_prev, q)
+    u = (q - prev) / dt
+    new = []
+    for i in range(stages.shape[0]):
+        u = stages[i] + alpha * (u - stages[i])
+        new.append(u)
+    return u, q.clone(), torch.stack(new), torch.ones_like(initialized)  # a copy: the caller may reuse q
 
 
 class BackwardDifferenceFilter(nn.Module):
     """Backward difference of ``q (B, n) [rad]`` followed by a low-pass filter; outputs ``[rad/s]``."""
 
-    def __init__(self, n: int, dt: float, cutoff_hz: float, order: int = 2, batch_size: int = 1,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
+    def __init__(
+        self,
+        n: int,
+        dt: float,
+        cutoff_hz,
+        order: FilterOrder = 2,
+        batch_size: int = 1,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
-        if not dt > 0:
-            raise ConfigError(f"dt must be positive, got {dt!r}")
-        if not 0 < cutoff_hz < 0.5 / dt:
-            raise ConfigError(f"cutoff_hz must be in (0, {0.5 / dt:g}) Hz (Nyquist), got {cutoff_hz!r}")
-        if order not in (1, 2, 3):
-            raise ConfigError(f"filter order must be 1, 2 or 3, got {order!r}")
-        self.dt, self.cutoff_hz, self.order = float(dt), float(cutoff_hz), int(order)
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self.dt = finite_number(dt, "dt")
+        check_choice(order, FilterOrder, "filter order", ConfigError)
+        batch_size = positive_int(batch_size, "batch_size")
+        cutoff = gain_tensor(cutoff_hz, "filter cutoff_hz", batch_size, dtype=torch.float64)
+        if bool((cutoff >= 0.5 / self.dt).any()):
+            raise ConfigError(
+                f"filter cutoff_hz must be in (0, {0.5 / self.dt:g}) Hz (Nyquist), got {cutoff.flatten()[:6].tolist()}"
+            )
+        self.order = int(order)
+        self.register_buffer("alpha", filter_alpha(cutoff, self.dt).to(dtype=dtype, device=device))
         self.register_buffer("q_prev", torch.zeros(batch_size, n, dtype=dtype, device=device))
         self.register_buffer("stages", torch.zeros(order, batch_size, n, dtype=dtype, device=device))
         self.register_buffer("initialized", torch.zeros(batch_size, dtype=torch.bool, device=device))
@@ -51,11 +93,8 @@ class BackwardDifferenceFilter(nn.Module):
     @torch.no_grad()
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         """Feed one reading ``q (B, n)``; return the filtered velocity ``(B, n)``."""
-        prev = torch.where(self.initialized[:, None], self.q_prev, q)
-        u = (q - prev) / self.dt
-        for i in range(self.order):
-            self.stages[i].add_(self.alpha * (u - self.stages[i]))
-            u = self.stages[i]
-        self.q_prev.copy_(q)
-        self.initialized.fill_(True)
-        return u.clone()
+        qd, q_prev, stages, init = filter_step(q, self.q_prev, self.stages, self.initialized, self.alpha, self.dt)
+        self.q_prev.copy_(q_prev)
+        self.stages.copy_(stages)
+        self.initialized.copy_(init)
+        return qd

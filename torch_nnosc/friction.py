@@ -17,8 +17,7 @@ import torch
 __all__ = ["friction_torque"]
 
 
-def friction_torque(qd, viscous, coulomb_pos, coulomb_neg, stiction, stribeck_decay,
-                    smoothing_velocity: float = 0.0):
+def friction_torque(qd, viscous, coulomb_pos, coulomb_neg, stiction, stribeck_decay, smoothing_velocity: float = 0.0):
     """Eq. (6): friction torque ``(..., n) [N m]`` at joint velocities ``qd (..., n) [rad/s]``.
 
     Args:
@@ -31,9 +30,6 @@ def friction_torque(qd, viscous, coulomb_pos, coulomb_neg, stiction, stribeck_de
             zero below it, which an explicit time step can integrate without chattering.
     """
     xp = np if isinstance(qd, np.ndarray) else torch
-    if smoothing_velocity > 0.0:
-        direction = xp.clip(qd / smoothing_velocity, -1.0, 1.0)
-    else:
-        direction = xp.sign(qd)
+    direction = xp.clip(qd / smoothing_velocity, -1.0, 1.0) if smoothing_velocity > 0.0 else xp.sign(qd)
     coulomb = xp.where(qd >= 0, coulomb_pos, coulomb_neg)
     return viscous * qd + (coulomb + stiction * xp.exp(-stribeck_decay * qd * qd)) * direction

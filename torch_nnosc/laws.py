@@ -1,4 +1,4 @@
-"""The Lyapunov weight-update laws (eqs. 71-78 and 124-131) and their in-place integration.
+"""The Lyapunov weight-update laws (eqs. 71-78 and 124-131) and their integration.
 
 Every law is the gradient of ``sᵀ Û(z) y`` (``y = F*`` for M̂, ``y = ẋr`` for B̂) or ``sᵀ û`` (ĝ, τ̂)
 with respect to the weights, scaled by the gains, minus a leakage term:
@@ -10,26 +10,23 @@ with respect to the weights, scaled by the gains, minus a leakage term:
 with ``s = r1 + r2`` and ``λ = κ`` for the observer controller (71-78), and ``s = r`` with the
 e-modification ``λ = κ ‖r‖`` for the filtered-velocity controller (124-131).
 
-The laws are pure functions returning ``(Ẇ, V̇)``; :func:`integrate_weights_` applies one
-forward-Euler step ``W ← W + dt Ẇ`` in place under ``torch.no_grad()`` and enforces the norm bounds
-of eq. (61): the paper's rule (``"stop"``: no update while ``‖Ŵ‖ > W_M``, likewise V̂) or a
-projection onto the ball ``‖Ŵ‖ ≤ W_M`` (``"projection"``).
-
-Forward Euler on a leaky law is stable only for ``dt F λ < 2`` (and monotone for ``< 1``):
-:func:`euler_stability_products` reports those products and :func:`check_euler_stability`
-warns or refuses.
+The laws are pure functions returning ``(Ẇ, V̇)``; :func:`euler_step` is the pure forward-Euler
+step ``W ← W + dt Ẇ`` with the norm bounds of eq. (61) — the paper's rule (``"stop"``: no update
+while ``‖Ŵ‖ > W_M``, likewise V̂) or a projection onto the ball ``‖Ŵ‖ ≤ W_M`` (``"projection"``) —
+and :func:`integrate_weights_` applies it in place to a network. Every gain may differ per robot.
 """
 
 from __future__ import annotations
 
-import warnings
-from typing import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 from torch import nn
 
-from .errors import ConfigError, StabilityError
+from .choices import BoundMode, check_choice
+from .errors import ConfigError
 from .networks import NetOutput, ThreeLayerNetwork
+from .specs import NetworkGains, resolve_network_gains
 
 __all__ = [
     "AdaptationGains",
@@ -41,83 +38,51 @@ __all__ = [
     "observer_laws_eq71_78",
     "filtered_laws_eq124_131",
     "e_modification_leak",
+    "euler_step",
     "integrate_weights_",
-    "euler_stability_products",
-    "check_euler_stability",
 ]
 
 
 class AdaptationGains(nn.Module):
-    """Gains and bounds of one network's laws, as buffers.
+    """One network's gains and bounds as per-robot buffers: ``F (B, 1, N3[, N4])`` (the row and
+    column scalings of :class:`~torch_nnosc.specs.NetworkGains` applied), ``G (B, 1, 1)``, ``kappa``,
+    ``W_bound``, ``V_bound`` ``(B,)``."""
 
-    Args:
-        net: the network the gains belong to (for the shapes).
-        F: output-layer gain (scalar).
-        G: hidden-layer gain (scalar).
-        kappa: leakage κ > 0.
-        W_bound, V_bound: ``W_M``, ``V_M`` of eq. (61) (Frobenius norm per robot).
-        F_rows: optional ``(N3,)`` per-output-row scaling of F. Task-space rows mix N and N·m;
-            orientation rows usually need a smaller gain than position rows.
-        F_cols: optional ``(N4,)`` per-column scaling of F for a matrix network, so
-            ``F_ij = F · F_rows[i] · F_cols[j]`` (the paper's per-element gains F_M,ij): the columns
-            of M̂x multiply F* (m/s² or rad/s²), those of B̂x multiply ẋr (m/s or rad/s).
-        G_inputs: optional ``(N1,)`` per-input scaling of G (the diagonal of ``G_k``).
-    """
-
-    def __init__(self, net: ThreeLayerNetwork, F: float, G: float, kappa: float, W_bound: float,
-                 V_bound: float, F_rows=None, F_cols=None, G_inputs=None):
+    def __init__(self, net: ThreeLayerNetwork, gains: NetworkGains, name: str = "network"):
         super().__init__()
-        for name, value in (("F", F), ("G", G), ("kappa", kappa), ("W_bound", W_bound), ("V_bound", V_bound)):
-            if not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"adaptation gain {name} must be a positive number, got {value!r}")
-        dt = dict(dtype=net.W.dtype, device=net.W.device)
-        f = torch.tensor(float(F), **dt)
-        if F_rows is not None:
-            rows = torch.as_tensor(F_rows, **dt)
-            if rows.shape != (net.out_shape[0],) or not bool((rows > 0).all()):
-                raise ConfigError(f"F_rows must hold {net.out_shape[0]} positive numbers, got {F_rows!r}")
-            f = f * (rows.view(1, -1, 1) if net.is_matrix else rows.view(1, -1))
-        if F_cols is not None:
-            if not net.is_matrix:
-                raise ConfigError("F_cols applies to matrix networks (M and B) only")
-            cols = torch.as_tensor(F_cols, **dt)
-            if cols.shape != (net.out_shape[1],) or not bool((cols > 0).all()):
-                raise ConfigError(f"F_cols must hold {net.out_shape[1]} positive numbers, got {F_cols!r}")
-            f = f * cols.view(1, 1, -1)
-        g = torch.tensor(float(G), **dt)
-        if G_inputs is not None:
-            cols = torch.as_tensor(G_inputs, **dt)
-            if cols.shape != (net.n_inputs,) or not bool((cols > 0).all()):
-                raise ConfigError(f"G_inputs must hold {net.n_inputs} positive numbers, got {G_inputs!r}")
-            g = g * cols.view(-1, 1)
-        self.register_buffer("F", f)
-        self.register_buffer("G", g)
-        self.register_buffer("kappa", torch.tensor(float(kappa), **dt))
-        self.register_buffer("W_bound", torch.tensor(float(W_bound), **dt))
-        self.register_buffer("V_bound", torch.tensor(float(V_bound), **dt))
+        resolved = resolve_network_gains(gains, name, net.batch_size, net.out_shape, net.W.dtype, net.W.device)
+        for key, value in resolved.items():
+            self.register_buffer(key, value)
 
 
-def _leak(leak, W: torch.Tensor) -> torch.Tensor:
-    leak = torch.as_tensor(leak, dtype=W.dtype, device=W.device)
-    return leak.reshape(-1, *([1] * (W.ndim - 1))) if leak.ndim == 1 else leak
+def _per_robot(leak: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+    """``λ (B,)`` shaped to broadcast against ``X (B, ...)``."""
+    return leak.reshape(-1, *([1] * (X.ndim - 1)))
 
 
-def three_layer_law(out: NetOutput, W: torch.Tensor, V: torch.Tensor, E: torch.Tensor, F, G,
-                    leak) -> tuple[torch.Tensor, torch.Tensor]:
+def three_layer_law(
+    out: NetOutput,
+    W: torch.Tensor,
+    V: torch.Tensor,
+    E: torch.Tensor,
+    F: torch.Tensor,
+    G: torch.Tensor,
+    leak: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``(Ẇ, V̇)`` of the gradient law for ``L = Σ_ij E_ij U_ij`` (or ``Σ_i E_i u_i``).
 
     Args:
         out: the network's forward pass at this step.
         W: ``(B, N2, N3[, N4])``; V: ``(B, N1, N2)``.
         E: ``(B, N3[, N4])``, ``∂L/∂U``: ``s yᵀ`` for a matrix network, ``s`` for a vector one.
-        F, G: gains broadcastable to ``W[0]`` and ``V[0]``.
-        leak: ``λ``, a scalar or ``(B,)`` per robot.
+        F, G: gains broadcastable to ``W`` and ``V`` (``(B, 1, N3[, N4])``, ``(B, 1, 1)``).
+        leak: ``λ (B,)`` per robot.
     """
     E_flat = E.flatten(1)
     outer = (out.sigma.unsqueeze(-1) * E_flat.unsqueeze(1)).view(W.shape)  # σ_k E_ij
     back = (W.flatten(2) @ E_flat.unsqueeze(-1)).squeeze(-1)  # Σ_ij W_kij E_ij
-    W_dot = F * (outer - _leak(leak, W) * W)
-    V_dot = G * (out.z[:, :, None] * (out.sigma_prime * back)[:, None, :] - _leak(leak, V) * V)
+    W_dot = F * (outer - _per_robot(leak, W) * W)
+    V_dot = G * (out.z[:, :, None] * (out.sigma_prime * back)[:, None, :] - _per_robot(leak, V) * V)
     return W_dot, V_dot
 
 
@@ -141,13 +106,24 @@ def friction_law_eq77_78(out, W, V, s, F, G, leak):
     return three_layer_law(out, W, V, s, F, G, leak)
 
 
-def _term_laws(outs: Mapping[str, NetOutput], nets: Mapping[str, ThreeLayerNetwork],
-               gains: Mapping[str, AdaptationGains], s, F_star, xr_dot, leak_of) -> dict:
+Weights = Mapping[str, tuple[torch.Tensor, torch.Tensor]]  # network -> (W, V)
+Gains = Mapping[str, Mapping[str, torch.Tensor]]  # network -> {"F", "G", "kappa", ...}
+
+
+def _term_laws(
+    outs: Mapping[str, NetOutput],
+    weights: Weights,
+    gains: Gains,
+    s,
+    F_star,
+    xr_dot,
+    leak_of: Callable[[torch.Tensor], torch.Tensor],
+) -> dict:
     def args(t):
-        return outs[t], nets[t].W, nets[t].V
+        return (outs[t], *weights[t])
 
     def fg(t):
-        return gains[t].F, gains[t].G, leak_of(gains[t].kappa)
+        return gains[t]["F"], gains[t]["G"], leak_of(gains[t]["kappa"])
 
     return {
         "M": inertia_law_eq71_72(*args("M"), s, F_star, *fg("M")),
@@ -157,12 +133,12 @@ def _term_laws(outs: Mapping[str, NetOutput], nets: Mapping[str, ThreeLayerNetwo
     }
 
 
-def observer_laws_eq71_78(outs, nets, gains, s, F_star, xr_dot) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+def observer_laws_eq71_78(outs, weights: Weights, gains: Gains, s, F_star, xr_dot) -> dict:
     """All eight updates of the observer controller, eqs. (71)-(78): ``s = r1 + r2``, leakage κ.
 
     Returns ``{"M": (Ẇ, V̇), "B": ..., "g": ..., "tau": ...}``.
     """
-    return _term_laws(outs, nets, gains, s, F_star, xr_dot, lambda kappa: kappa)
+    return _term_laws(outs, weights, gains, s, F_star, xr_dot, lambda kappa: kappa)
 
 
 def e_modification_leak(kappa: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
@@ -170,60 +146,42 @@ def e_modification_leak(kappa: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     return kappa * torch.linalg.norm(r, dim=-1)
 
 
-def filtered_laws_eq124_131(outs, nets, gains, r, F_star, xr_dot) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+def filtered_laws_eq124_131(outs, weights: Weights, gains: Gains, r, F_star, xr_dot) -> dict:
     """All eight updates of the filtered-velocity controller, eqs. (124)-(131): ``s = r``, leakage κ‖r‖."""
-    return _term_laws(outs, nets, gains, r, F_star, xr_dot, lambda kappa: e_modification_leak(kappa, r))
+    return _term_laws(outs, weights, gains, r, F_star, xr_dot, lambda kappa: e_modification_leak(kappa, r))
+
+
+def euler_step(
+    X: torch.Tensor, X_dot: torch.Tensor, dt: float, bound: torch.Tensor, mode: BoundMode = "stop"
+) -> torch.Tensor:
+    """One forward-Euler step ``X + dt Ẋ`` of a weight tensor ``X (B, ...)`` under eq. (61).
+
+    ``mode="stop"`` (the paper): a robot whose ``‖X‖ > bound`` gets ``Ẋ = 0``, so a norm exceeds its
+    bound by at most one step's increment. ``mode="projection"``: take the step, then scale back
+    onto ``‖X‖ ≤ bound``; the bound is never exceeded. ``bound``: ``(B,)``.
+    """
+    shape = (-1,) + (1,) * (X.ndim - 1)
+    if mode == "stop":
+        active = (X.flatten(1).norm(dim=1) <= bound).to(X.dtype).view(shape)
+        return X + dt * active * X_dot
+    if mode == "projection":
+        stepped = X + dt * X_dot
+        norm = stepped.flatten(1).norm(dim=1).view(shape)
+        return stepped * torch.clamp(bound.view(shape) / norm.clamp_min(torch.finfo(X.dtype).tiny), max=1.0)
+    raise ConfigError(f"bound mode must be 'stop' or 'projection', got {mode!r}")
 
 
 @torch.no_grad()
-def integrate_weights_(net: ThreeLayerNetwork, W_dot: torch.Tensor, V_dot: torch.Tensor, dt: float,
-                       W_bound: torch.Tensor | float, V_bound: torch.Tensor | float, mode: str = "stop") -> None:
-    """One forward-Euler step of the laws, in place, with the norm bounds of eq. (61).
-
-    ``mode="stop"`` (the paper): a robot whose ``‖Ŵ‖ > W_M`` gets ``Ŵ̇ = 0`` (likewise V̂), so a
-    norm exceeds its bound by at most one step's increment. ``mode="projection"``: take the
-    step, then scale ``Ŵ`` back onto ``‖Ŵ‖ ≤ W_M``; the bound is never exceeded.
-    """
-    for X, X_dot, bound in ((net.W, W_dot, W_bound), (net.V, V_dot, V_bound)):
-        shape = (-1,) + (1,) * (X.ndim - 1)
-        if mode == "stop":
-            active = (X.flatten(1).norm(dim=1) <= bound).to(X.dtype).view(shape)
-            X.add_(dt * active * X_dot)
-        elif mode == "projection":
-            X.add_(dt * X_dot)
-            norm = X.flatten(1).norm(dim=1).view(shape)
-            X.mul_(torch.clamp(bound / norm.clamp_min(torch.finfo(X.dtype).tiny), max=1.0))
-        else:
-            raise ConfigError(f"bound mode must be 'stop' or 'projection', got {mode!r}")
-
-
-def euler_stability_products(dt: float, gains: Mapping[str, AdaptationGains],
-                             observer_rate: float | None = None, leak_scale: float = 1.0) -> dict[str, float]:
-    """Products that forward Euler needs below 1 (monotone) and 2 (stable).
-
-    ``dt·F·κ`` and ``dt·G·κ`` per network (times ``leak_scale``, e.g. a typical ``‖r‖`` for the
-    e-modification), and ``dt·max(lD + Λ2)`` for the observer when ``observer_rate`` is given.
-    """
-    out = {}
-    for name, g in gains.items():
-        out[f"dt*F*kappa[{name}]"] = float(dt * g.F.max() * g.kappa * leak_scale)
-        out[f"dt*G*kappa[{name}]"] = float(dt * g.G.max() * g.kappa * leak_scale)
-    if observer_rate is not None:
-        out["dt*(lD+Lambda2)"] = float(dt * observer_rate)
-    return out
-
-
-def check_euler_stability(products: Mapping[str, float], policy: str = "raise", limit: float = 1.0) -> None:
-    """Warn (``policy="warn"``) or raise :class:`StabilityError` (``"raise"``) for products ≥ ``limit``."""
-    bad = {k: v for k, v in products.items() if v >= limit}
-    if not bad:
-        return
-    text = ", ".join(f"{k} = {v:.3g}" for k, v in bad.items())
-    msg = (f"forward-Euler products at or above {limit:g}: {text} (a discrete law with dt*gain > 2 "
-           "diverges; lower the gain or the control period)")
-    if policy == "raise":
-        raise StabilityError(msg)
-    if policy == "warn":
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
-    elif policy != "ignore":
-        raise ConfigError(f"stability policy must be 'raise', 'warn' or 'ignore', got {policy!r}")
+def integrate_weights_(
+    net: ThreeLayerNetwork,
+    W_dot: torch.Tensor,
+    V_dot: torch.Tensor,
+    dt: float,
+    W_bound: torch.Tensor,
+    V_bound: torch.Tensor,
+    mode: BoundMode = "stop",
+) -> None:
+    """Apply :func:`euler_step` to a network's weights, in place."""
+    check_choice(mode, BoundMode, "bound mode", ConfigError)
+    net.W.copy_(euler_step(net.W, W_dot, dt, W_bound, mode))
+    net.V.copy_(euler_step(net.V, V_dot, dt, V_bound, mode))

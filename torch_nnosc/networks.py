@@ -11,11 +11,11 @@ Shapes, batch-first with **per-robot weights** (robot b adapts its own copy):
 ``W: (B, N2, N3, N4)`` (matrix output). The weights are buffers, not Parameters: they are
 trained only by the Lyapunov update laws of :mod:`torch_nnosc.laws`, never by autograd.
 
-Input features (the paper leaves them open; eq. 17 and section 4.5 name the arguments):
-``M̂x(q)`` and ``ĝx(q)`` see ``[1, sin q, cos q]`` (N1 = 13); ``B̂x(q, ẋ0)`` sees
-``[1, sin q, cos q, ẋ0 / v_scale]`` and ``τ̂x(q, q̂̇)`` sees ``[1, sin q, cos q, q̂̇ / qd_scale]``
-(N1 = 19). ``sin``/``cos`` keep the features bounded and periodic in the joint angles; the
-velocity scales bring typical speeds to order one.
+Input features (the paper leaves them open; eq. 17 and section 4.5 name the arguments), for an
+arm of n joints: ``M̂x(q)`` and ``ĝx(q)`` see ``[1, sin q, cos q]`` (N1 = 1 + 2n); ``B̂x(q, ẋ0)``
+sees ``[1, sin q, cos q, ẋ0 / v_scale]`` (N1 = 7 + 2n) and ``τ̂x(q, q̂̇)`` sees
+``[1, sin q, cos q, q̂̇ / qd_scale]`` (N1 = 1 + 3n). ``sin``/``cos`` keep the features bounded and
+periodic in the joint angles; the velocity scales bring typical speeds to order one.
 
 Initialisation: zero by default, as in the paper. With every weight zero, all hidden nodes get
 the same update forever (σ_k = ½ for all k and W's columns stay equal), so the hidden layer
@@ -33,17 +33,22 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from ._checks import as_batch
+from ._checks import as_batch, finite_number, positive_int
+from .choices import InitMode, NetworkName, check_choice, options
 from .errors import ConfigError
 
 __all__ = [
     "NetOutput",
     "ThreeLayerNetwork",
+    "network_forward",
     "joint_features",
-    "joint_velocity_features",
+    "network_inputs",
     "TermOutputs",
     "TermNetworks",
+    "NETWORKS",
 ]
+
+NETWORKS: tuple[str, ...] = options(NetworkName)
 
 
 class NetOutput(NamedTuple):
@@ -55,14 +60,33 @@ class NetOutput(NamedTuple):
     z: torch.Tensor  # (B, N1) the input, leading 1 included
 
 
+def network_forward(W: torch.Tensor, V: torch.Tensor, z: torch.Tensor, slope: float) -> NetOutput:
+    """Eqs. (38)-(40): ``u = Wᵀ σ(a Vᵀ z)`` for ``W (B, N2, N3[, N4])``, ``V (B, N1, N2)``, ``z (B, N1)``."""
+    sigma = torch.sigmoid(slope * (z.unsqueeze(1) @ V).squeeze(1))
+    u = (sigma.unsqueeze(1) @ W.flatten(2)).view(W.shape[0], *W.shape[2:])
+    return NetOutput(u, sigma, slope * sigma * (1.0 - sigma), z)
+
+
 def joint_features(q: torch.Tensor) -> torch.Tensor:
     """``[1, sin q, cos q]``: ``q (B, n) [rad] -> (B, 1 + 2n)``."""
     return torch.cat([torch.ones_like(q[:, :1]), torch.sin(q), torch.cos(q)], dim=-1)
 
 
-def joint_velocity_features(q: torch.Tensor, v: torch.Tensor, scale: float) -> torch.Tensor:
-    """``[1, sin q, cos q, v / scale]``: ``(B, n), (B, m) -> (B, 1 + 2n + m)``."""
-    return torch.cat([joint_features(q), v / scale], dim=-1)
+def network_inputs(
+    q: torch.Tensor,
+    x0_dot: torch.Tensor,
+    qhat_dot: torch.Tensor,
+    task_velocity_scale: float,
+    joint_velocity_scale: float,
+) -> dict[str, torch.Tensor]:
+    """The input vectors ``z_p`` of eq. (17) (each with its leading 1), keyed by network."""
+    zq = joint_features(q)
+    return {
+        "M": zq,
+        "g": zq,
+        "B": torch.cat([zq, x0_dot / task_velocity_scale], dim=-1),
+        "tau": torch.cat([zq, qhat_dot / joint_velocity_scale], dim=-1),
+    }
 
 
 class ThreeLayerNetwork(nn.Module):
@@ -78,21 +102,28 @@ class ThreeLayerNetwork(nn.Module):
         seed: generator seed for ``init="random"``.
     """
 
-    def __init__(self, n_inputs: int, n_hidden: int, out_shape: tuple[int, ...], batch_size: int = 1,
-                 slope: float = 1.0, init: str = "zero", init_scale: float = 0.1, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
+    def __init__(
+        self,
+        n_inputs: int,
+        n_hidden: int,
+        out_shape: tuple[int, ...],
+        batch_size: int = 1,
+        slope: float = 1.0,
+        init: InitMode = "zero",
+        init_scale: float = 0.1,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
         out_shape = tuple(int(s) for s in out_shape)
         if len(out_shape) not in (1, 2) or min(out_shape) < 1:
             raise ConfigError(f"out_shape must be (N3,) or (N3, N4) with positive sizes, got {out_shape}")
-        for name, value in (("n_inputs", n_inputs), ("n_hidden", n_hidden), ("batch_size", batch_size)):
-            if int(value) != value or value < 1:
-                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        if not slope > 0:
-            raise ConfigError(f"slope must be positive, got {slope!r}")
-        self.n_inputs, self.n_hidden, self.out_shape = int(n_inputs), int(n_hidden), out_shape
-        self.batch_size = int(batch_size)
-        self.slope = float(slope)
+        self.n_inputs = positive_int(n_inputs, "n_inputs")
+        self.n_hidden = positive_int(n_hidden, "n_hidden")
+        self.batch_size = positive_int(batch_size, "batch_size")
+        self.out_shape = out_shape
+        self.slope = finite_number(slope, "slope")
         self.register_buffer("V", torch.zeros(batch_size, n_inputs, n_hidden, dtype=dtype, device=device))
         self.register_buffer("W", torch.zeros(batch_size, n_hidden, *out_shape, dtype=dtype, device=device))
         self.reset_weights(init, init_scale, seed)
@@ -102,33 +133,29 @@ class ThreeLayerNetwork(nn.Module):
         return len(self.out_shape) == 2
 
     @torch.no_grad()
-    def reset_weights(self, init: str = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
+    def reset_weights(self, init: InitMode = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
         """Zero W; V zero (``"zero"``) or seeded N(0, init_scale²) (``"random"``)."""
+        check_choice(init, InitMode, "init", ConfigError)
         self.W.zero_()
         if init == "zero":
             self.V.zero_()
-        elif init == "random":
-            if not init_scale > 0:
-                raise ConfigError(f"init_scale must be positive, got {init_scale!r}")
-            gen = torch.Generator(device="cpu").manual_seed(int(seed))
-            v = torch.randn(self.V.shape, generator=gen, dtype=torch.float64) * init_scale
-            self.V.copy_(v.to(self.V))
         else:
-            raise ConfigError(f"init must be 'zero' or 'random', got {init!r}")
+            scale = finite_number(init_scale, "init_scale")
+            gen = torch.Generator(device="cpu").manual_seed(positive_int(seed, "seed", minimum=0))
+            self.V.copy_((torch.randn(self.V.shape, generator=gen, dtype=torch.float64) * scale).to(self.V))
 
     def forward_tensor(self, z: torch.Tensor) -> NetOutput:
         """Kernel: ``z (B, N1)`` of the buffers' dtype/device."""
-        sigma = torch.sigmoid(self.slope * (z.unsqueeze(1) @ self.V).squeeze(1))
-        u = (sigma.unsqueeze(1) @ self.W.flatten(2)).view(z.shape[0], *self.out_shape)
-        return NetOutput(u, sigma, self.slope * sigma * (1.0 - sigma), z)
+        return network_forward(self.W, self.V, z, self.slope)
 
     def forward(self, z) -> NetOutput:
         z = as_batch(z, "z", self.n_inputs, dtype=self.W.dtype, device=self.W.device, batch=self.batch_size)
         return self.forward_tensor(z)
 
     def extra_repr(self) -> str:
-        return (f"N1={self.n_inputs}, N2={self.n_hidden}, out={self.out_shape}, batch={self.batch_size}, "
-                f"slope={self.slope}")
+        return (
+            f"N1={self.n_inputs}, N2={self.n_hidden}, out={self.out_shape}, batch={self.batch_size}, slope={self.slope}"
+        )
 
 
 class TermOutputs(NamedTuple):
@@ -146,47 +173,56 @@ class TermNetworks(nn.Module):
 
     Args:
         n_dof: number of joints n (inputs); the task space has m = 6 rows (outputs).
-        n_hidden: N2 for every network (as in the paper), or a dict per term
-            ``{"M": .., "B": .., "g": .., "tau": ..}``.
+        n_hidden: N2 for every network (as in the paper).
         slope: sigmoid slope a.
         task_velocity_scale: ``[m/s]`` divides ``ẋ0`` in B̂'s input.
         joint_velocity_scale: ``[rad/s]`` divides ``q̂̇`` in τ̂'s input.
     """
 
-    TERMS = ("M", "B", "g", "tau")
+    TERMS = NETWORKS
 
-    def __init__(self, n_dof: int = 6, n_hidden: int | dict = 10, batch_size: int = 1, slope: float = 1.0,
-                 task_velocity_scale: float = 0.25, joint_velocity_scale: float = 0.5, init: str = "zero",
-                 init_scale: float = 0.1, seed: int = 0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None):
+    def __init__(
+        self,
+        n_dof: int = 6,
+        n_hidden: int = 10,
+        batch_size: int = 1,
+        slope: float = 1.0,
+        task_velocity_scale: float = 0.25,
+        joint_velocity_scale: float = 0.5,
+        init: InitMode = "zero",
+        init_scale: float = 0.1,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
-        if not (task_velocity_scale > 0 and joint_velocity_scale > 0):
-            raise ConfigError("task_velocity_scale and joint_velocity_scale must be positive")
-        hidden = n_hidden if isinstance(n_hidden, dict) else {t: n_hidden for t in self.TERMS}
-        unknown = set(hidden) - set(self.TERMS)
-        if unknown or set(hidden) != set(self.TERMS):
-            raise ConfigError(f"n_hidden must name exactly {self.TERMS}, got {sorted(hidden)}")
-        self.n_dof, self.m = int(n_dof), 6
-        self.task_velocity_scale = float(task_velocity_scale)
-        self.joint_velocity_scale = float(joint_velocity_scale)
+        self.task_velocity_scale = finite_number(task_velocity_scale, "task_velocity_scale")
+        self.joint_velocity_scale = finite_number(joint_velocity_scale, "joint_velocity_scale")
+        self.n_dof, self.m = positive_int(n_dof, "n_dof"), 6
+        self.slope = finite_number(slope, "slope")
         n_q = 1 + 2 * self.n_dof
         inputs = {"M": n_q, "B": n_q + self.m, "g": n_q, "tau": n_q + self.n_dof}
         outputs = {"M": (self.m, self.m), "B": (self.m, self.m), "g": (self.m,), "tau": (self.m,)}
-        self.nets = nn.ModuleDict({
-            t: ThreeLayerNetwork(inputs[t], hidden[t], outputs[t], batch_size, slope, init, init_scale,
-                                 seed + i, dtype, device)
-            for i, t in enumerate(self.TERMS)})
+        self.nets = nn.ModuleDict(
+            {
+                t: ThreeLayerNetwork(
+                    inputs[t], n_hidden, outputs[t], batch_size, slope, init, init_scale, seed + i, dtype, device
+                )
+                for i, t in enumerate(self.TERMS)
+            }
+        )
 
     @property
     def batch_size(self) -> int:
         return self.nets["g"].batch_size
 
+    @property
+    def n_hidden(self) -> int:
+        return self.nets["g"].n_hidden
+
     def inputs(self, q: torch.Tensor, x0_dot: torch.Tensor, qhat_dot: torch.Tensor) -> dict[str, torch.Tensor]:
         """The input vectors ``z_p`` (each with its leading 1)."""
-        zq = joint_features(q)
-        return {"M": zq, "g": zq,
-                "B": torch.cat([zq, x0_dot / self.task_velocity_scale], dim=-1),
-                "tau": torch.cat([zq, qhat_dot / self.joint_velocity_scale], dim=-1)}
+        return network_inputs(q, x0_dot, qhat_dot, self.task_velocity_scale, self.joint_velocity_scale)
 
     def forward_tensor(self, q: torch.Tensor, x0_dot: torch.Tensor, qhat_dot: torch.Tensor) -> TermOutputs:
         z = self.inputs(q, x0_dot, qhat_dot)
@@ -197,8 +233,11 @@ class TermNetworks(nn.Module):
         """Estimates at ``q (B,n) [rad]``, ``ẋ0 (B,6) [m/s; rad/s]``, ``q̂̇ (B,n) [rad/s]``."""
         W = self.nets["g"].W
         kw = dict(dtype=W.dtype, device=W.device, batch=self.batch_size)
-        return self.forward_tensor(as_batch(q, "q", self.n_dof, **kw), as_batch(x0_dot, "x0_dot", self.m, **kw),
-                                   as_batch(qhat_dot, "qhat_dot", self.n_dof, **kw))
+        return self.forward_tensor(
+            as_batch(q, "q", self.n_dof, **kw),
+            as_batch(x0_dot, "x0_dot", self.m, **kw),
+            as_batch(qhat_dot, "qhat_dot", self.n_dof, **kw),
+        )
 
     def weight_norms(self) -> dict[str, torch.Tensor]:
         """Frobenius norms ``‖Ŵ_p‖``, ``‖V̂_p‖`` per robot, ``(B,)`` each, keys ``W_M``, ``V_M``, ..."""
@@ -207,28 +246,3 @@ class TermNetworks(nn.Module):
             out[f"W_{t}"] = net.W.flatten(1).norm(dim=1)
             out[f"V_{t}"] = net.V.flatten(1).norm(dim=1)
         return out
-
-
-def operations_per_cycle(n_dof: int = 6, n_hidden: int = 10, m: int = 6) -> dict[str, int]:
-    """Arithmetic operations (additions, multiplications, one per exp/division) of one control
-    cycle of the four networks: forward passes, the eight updates of eqs. (71)-(78) with their
-    Euler step and norm checks, and F = M̂F* + B̂ẋr + ĝ + τ̂ (for comparison with section 7).
-
-    Per network with N1 inputs, N2 hidden nodes and P outputs: Vᵀz 2·N1·N2; sigmoid and σ' 7·N2;
-    output 2·N2·P; Ẇ (outer product, leakage, gain) 4·N2·P; back-propagated Wᵀ-sum 2·N2·P; V̇
-    4·N1·N2 + N2; Euler steps 2·(N2·P + N1·N2); norms 2·(N2·P + N1·N2); plus 36 for ``s yᵀ`` of
-    the matrix networks. Batch size does not change the per-robot count.
-    """
-    n_q = 1 + 2 * n_dof
-    nets = {"M": (n_q, m * m), "B": (n_q + m, m * m), "g": (n_q, m), "tau": (n_q + n_dof, m)}
-    out = {}
-    for name, (N1, P) in nets.items():
-        N2 = n_hidden
-        ops = 2 * N1 * N2 + 7 * N2 + 2 * N2 * P + 4 * N2 * P + 2 * N2 * P + 4 * N1 * N2 + N2
-        ops += 4 * (N2 * P + N1 * N2)
-        if P == m * m:
-            ops += m * m
-        out[name] = ops
-    out["force"] = 2 * (2 * m * m) + 3 * m  # two matrix-vector products and three vector sums
-    out["total"] = sum(out.values())
-    return out

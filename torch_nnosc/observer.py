@@ -6,64 +6,111 @@
     x̃ = [xp − x̂p; δϕ(R, R̂)]                                                     (114-117)
 
 The estimate is carried in joint space (q̂) because a pose cannot be integrated from x̂̇
-directly (section 5). State (``z``, ``q̂``, an initialised flag) lives in buffers and is part of
-``state_dict()``. Initial state (Proposition 4.1, item 3): ``q̂(0) = q(0)`` so ``x̂(0) = x(0)``, and
-``z(0) = 0`` so ``x̂̇(0) = 0``; :meth:`VelocityObserver.reset` re-arms that initialisation, which
-happens on the next measurement.
+directly (section 5). Initial state (Proposition 4.1, item 3): ``q̂(0) = q(0)`` so
+``x̂(0) = x(0)``, and ``z(0) = 0`` so ``x̂̇(0) = 0``; :meth:`VelocityObserver.reset` re-arms that
+initialisation, which happens on the next measurement.
+
+For a redundant arm (n > 6) eq. (112) uses the damped pseudo-inverse ``J⁺``, which moves q̂ only
+in the task directions; the null-space part of q̂ is pulled toward the measured q at the rate
+``min(lD)`` (``q̂̇ += (I − J⁺J)(q − q̂) min(lD)``), so q̂ cannot drift along the self-motion of the
+arm. For n = 6 that term is absent and the equations are the paper's.
 
 Integration is forward Euler over the control period dt; ``dt·max(lD + Λ2) < 1`` keeps the
-discrete error dynamics monotone (checked by the controller configuration).
+discrete error dynamics monotone (checked by :func:`torch_nnosc.specs.stability_products`).
+The functions below are the pure steps the controllers' kernels use; the module holds the state
+(``z``, ``q̂``, an initialised flag) and the gains in buffers, so they are in ``state_dict()``.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 from torch import nn
 
-from .kinematics import Kinematics, pose_error, solve_tensor
+from ._checks import gain_tensor, positive_int
+from .specs import ObserverGains
 
-__all__ = ["VelocityObserver", "ObserverEstimate"]
+__all__ = [
+    "VelocityObserver",
+    "observer_initialise",
+    "observer_velocity_eq31",
+    "joint_velocity_eq112",
+    "observer_advance_eq32",
+]
 
 
-class ObserverEstimate(NamedTuple):
-    p_hat: torch.Tensor  # (B, 3) [m]
-    R_hat: torch.Tensor  # (B, 3, 3)
-    x_tilde: torch.Tensor  # (B, 6) x − x̂ [m; rad]
-    xhat_dot: torch.Tensor  # (B, 6) x̂̇ [m/s; rad/s]
+def observer_initialise(
+    z: torch.Tensor, q_hat: torch.Tensor, initialized: torch.Tensor, q: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(z, q̂)`` with robots that were reset started at the measurement: ``q̂ = q``, ``z = 0``."""
+    init = initialized[:, None]
+    return torch.where(init, z, torch.zeros_like(z)), torch.where(init, q_hat, q)
 
 
-def _diag(values, dtype, device) -> torch.Tensor:
-    t = torch.as_tensor(values, dtype=dtype, device=device)
-    return (t * torch.ones(6, dtype=dtype, device=device)).clone()
+def observer_velocity_eq31(
+    z: torch.Tensor, x_tilde: torch.Tensor, l_D: torch.Tensor, lambda_2: torch.Tensor, xdot_max: torch.Tensor
+) -> torch.Tensor:
+    """Eq. (31) with the clamp of section 4.5: ``x̂̇ = sat(z + (lD + Λ2) x̃, ±ẋM) (B, 6)``."""
+    return torch.maximum(torch.minimum(z + (l_D + lambda_2) * x_tilde, xdot_max), -xdot_max)
+
+
+def joint_velocity_eq112(
+    J: torch.Tensor,
+    J_inv: torch.Tensor,
+    xhat_dot: torch.Tensor,
+    q: torch.Tensor,
+    q_hat: torch.Tensor,
+    null_rate: torch.Tensor | None,
+) -> torch.Tensor:
+    """Eq. (112): ``q̂̇ = J⁻¹ x̂̇ (B, n)``; for n > 6, ``J⁺ x̂̇ + (I − J⁺J)(q − q̂)·null_rate`` (module docstring)."""
+    qhat_dot = (J_inv @ xhat_dot.unsqueeze(-1)).squeeze(-1)
+    if null_rate is not None:
+        dq = q - q_hat
+        dq_null = dq - (J_inv @ (J @ dq.unsqueeze(-1))).squeeze(-1)
+        qhat_dot = qhat_dot + null_rate[:, None] * dq_null
+    return qhat_dot
+
+
+def observer_advance_eq32(
+    z: torch.Tensor,
+    q_hat: torch.Tensor,
+    xr_ddot: torch.Tensor,
+    x_tilde: torch.Tensor,
+    qhat_dot: torch.Tensor,
+    l_D: torch.Tensor,
+    lambda_2: torch.Tensor,
+    dt: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One forward-Euler step of eq. (32) and of ``q̂ = ∫ q̂̇``: ``(z', q̂')``."""
+    return z + dt * (xr_ddot + l_D * lambda_2 * x_tilde), q_hat + dt * qhat_dot
 
 
 class VelocityObserver(nn.Module):
-    """Eqs. (31)-(32) and (112)-(117) for B robots.
+    """State and gains of eqs. (31)-(32) and (112)-(117) for B robots.
 
     Args:
-        kinematics: the arm's :class:`~torch_nnosc.kinematics.Kinematics` (for ``FK(q̂)``).
-        l_D: ``(6,)`` or scalar, the observer gain lD [1/s].
-        lambda_2: ``(6,)`` or scalar, Λ2 [1/s].
-        xdot_max: ``(6,)`` or scalar, the clamp ẋM [m/s; rad/s].
-        dt: control period [s].
-        min_singular_value: threshold of the guarded ``J⁻¹`` (eq. 112).
+        n_dof: joints of the arm.
+        gains: :class:`~torch_nnosc.specs.ObserverGains` (its ``l_D``, ``lambda_2``, ``xdot_max``
+            are used here; every gain may be per robot).
+        batch_size: B.
     """
 
-    def __init__(self, kinematics: Kinematics, l_D, lambda_2, xdot_max, dt: float, batch_size: int = 1,
-                 min_singular_value: float = 1e-3):
+    def __init__(
+        self,
+        n_dof: int,
+        gains: ObserverGains,
+        batch_size: int = 1,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
         super().__init__()
-        self.kinematics = kinematics
-        self.dt = float(dt)
-        self.min_singular_value = float(min_singular_value)
-        dt_, dev = kinematics.dtype, kinematics.device
-        self.register_buffer("l_D", _diag(l_D, dt_, dev))
-        self.register_buffer("lambda_2", _diag(lambda_2, dt_, dev))
-        self.register_buffer("xdot_max", _diag(xdot_max, dt_, dev))
-        self.register_buffer("z", torch.zeros(batch_size, 6, dtype=dt_, device=dev))
-        self.register_buffer("q_hat", torch.zeros(batch_size, kinematics.n_dof, dtype=dt_, device=dev))
-        self.register_buffer("initialized", torch.zeros(batch_size, dtype=torch.bool, device=dev))
+        B = positive_int(batch_size, "batch_size")
+        kw = dict(dtype=dtype, device=device)
+        self.register_buffer("l_D", gain_tensor(gains.l_D, "l_D", B, 6, **kw))
+        self.register_buffer("lambda_2", gain_tensor(gains.lambda_2, "lambda_2", B, 6, **kw))
+        self.register_buffer("xdot_max", gain_tensor(gains.xdot_max, "xdot_max", B, 6, **kw))
+        self.register_buffer("z", torch.zeros(B, 6, **kw))
+        self.register_buffer("q_hat", torch.zeros(B, positive_int(n_dof, "n_dof"), **kw))
+        self.register_buffer("initialized", torch.zeros(B, dtype=torch.bool, device=device))
 
     @property
     def rate(self) -> float:
@@ -76,30 +123,3 @@ class VelocityObserver(nn.Module):
         self.z.zero_()
         self.q_hat.zero_()
         self.initialized.zero_()
-
-    def estimate(self, q: torch.Tensor, p: torch.Tensor, R: torch.Tensor) -> ObserverEstimate:
-        """Estimated pose, ``x̃`` (eq. 117) and ``x̂̇`` (eq. 31) at the measurement ``q (B, n)``
-        whose forward kinematics is ``(p, R)``. Initialises robots that were reset."""
-        init = self.initialized[:, None]
-        with torch.no_grad():
-            self.q_hat.copy_(torch.where(init, self.q_hat, q))
-            self.z.copy_(torch.where(init, self.z, torch.zeros_like(self.z)))
-            self.initialized.fill_(True)
-        p_hat, R_hat = self.kinematics.fk_tensor(self.q_hat)
-        x_tilde = pose_error(p, R, p_hat, R_hat)
-        xhat_dot = torch.maximum(torch.minimum(self.z + (self.l_D + self.lambda_2) * x_tilde, self.xdot_max),
-                                 -self.xdot_max)
-        return ObserverEstimate(p_hat, R_hat, x_tilde, xhat_dot)
-
-    def joint_velocity(self, J: torch.Tensor, xhat_dot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Eq. (112): ``(q̂̇ = J⁻¹(q) x̂̇ (B, n), σ_min(J) (B,))``.
-
-        The solve is damped below ``min_singular_value`` so the state stays bounded; the caller
-        raises :class:`~torch_nnosc.errors.SingularityError` from ``σ_min``."""
-        return solve_tensor(J, xhat_dot, self.min_singular_value, damped=True)
-
-    @torch.no_grad()
-    def advance_(self, xr_ddot: torch.Tensor, x_tilde: torch.Tensor, qhat_dot: torch.Tensor) -> None:
-        """Integrate eq. (32) and ``q̂`` over one control period (forward Euler), in place."""
-        self.z.add_(self.dt * (xr_ddot + self.l_D * self.lambda_2 * x_tilde))
-        self.q_hat.add_(self.dt * qhat_dot)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._io import atomic_write
 from .experiment import RunRecord
 
 __all__ = ["save_run_figures"]
@@ -42,8 +43,9 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
 
     fig, ax = plt.subplots(figsize=(6.0, 6.0))
     ax.plot(record.p_desired[:n, 0] * 1e3, record.p_desired[:n, 1] * 1e3, "k--", lw=1.5, label="desired $x_d$")
-    ax.plot(record.p_actual[:n, 0, 0] * 1e3, record.p_actual[:n, 0, 1] * 1e3, color="tab:blue", lw=0.8,
-            label="actual $x$")
+    ax.plot(
+        record.p_actual[:n, 0, 0] * 1e3, record.p_actual[:n, 0, 1] * 1e3, color="tab:blue", lw=0.8, label="actual $x$"
+    )
     ax.set_xlabel("base x [mm]")
     ax.set_ylabel("base y [mm]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -53,11 +55,13 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
     paths.append(_save(fig, out / "fig4_path_xy.png", plt))
 
     for key, series, unit, fig_no, name in (
-            ("pos", record.e_pos[:n, 0] * 1e3, "mm", 5, "position"),
-            ("ori", np.degrees(record.e_ori[:n, 0]), "deg", 6, "orientation")):
+        ("pos", record.e_pos[:n, 0] * 1e3, "mm", 5, "position"),
+        ("ori", np.degrees(record.e_ori[:n, 0]), "deg", 6, "orientation"),
+    ):
         fig, ax = plt.subplots(figsize=(8.0, 3.6))
-        ax.plot(t, series, lw=0.8, color="tab:red" if key == "pos" else "tab:purple",
-                label=rf"$\|e_{{\mathrm{{{key}}}}}\|$")
+        ax.plot(
+            t, series, lw=0.8, color="tab:red" if key == "pos" else "tab:purple", label=rf"$\|e_{{\mathrm{{{key}}}}}\|$"
+        )
         peak = float(np.max(series)) if len(series) else math.nan
         ax.axhline(peak, color="gray", ls=":", lw=1, label=f"max {peak:.3g} {unit}")
         ax.set_xlabel("time [s]")
@@ -75,8 +79,13 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
         fig, axes = plt.subplots(1, 2, figsize=(11.0, 3.8), sharex=True)
         for ax, prefix, label in ((axes[0], "W", r"$\|\hat W_p\|$"), (axes[1], "V", r"$\|\hat V_p\|$")):
             for term, tex in _TERM_LABELS.items():
-                ax.plot(record.stride_t[:m], record.weight_norms[f"{prefix}_{term}"][:m, 0], lw=1.2,
-                        ls=_TERM_STYLES[term], label=f"{tex}")
+                ax.plot(
+                    record.stride_t[:m],
+                    record.weight_norms[f"{prefix}_{term}"][:m, 0],
+                    lw=1.2,
+                    ls=_TERM_STYLES[term],
+                    label=f"{tex}",
+                )
             ax.set_xlabel("time [s]")
             ax.set_ylabel(f"{label} (Frobenius)")
             ax.set_yscale("symlog", linthresh=1e-3)
@@ -90,6 +99,6 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
 
 def _save(fig, path: Path, plt) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))
     plt.close(fig)
     return path

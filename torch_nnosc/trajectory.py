@@ -17,28 +17,24 @@ from typing import NamedTuple
 
 import torch
 
-from .errors import ConfigError, SingularityError, TrajectoryError
-from .kinematics import Kinematics, guarded_solve, pose_error
+from ._checks import finite_number
+from .choices import Plane, TrajectoryShape, check_choice
+from .errors import ConfigError, TrajectoryError
+from .ik import IKFailure, newton_ik
+from .kinematics import Kinematics
+from .targets import TaskTarget
 
-__all__ = ["TaskTarget", "Trajectory", "Circle", "FigureEight", "PointToPoint", "validate_trajectory",
-           "make_trajectory", "ValidatedPath"]
+__all__ = [
+    "Trajectory",
+    "Circle",
+    "FigureEight",
+    "PointToPoint",
+    "validate_trajectory",
+    "make_trajectory",
+    "ValidatedPath",
+]
 
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
-
-
-class TaskTarget(NamedTuple):
-    """Desired task-space point: pose ``(p (…,3) [m], R (…,3,3))``, ``ẋd (…,6)``, ``ẍd (…,6)``
-    with rows [linear (m/s, m/s²); angular (rad/s, rad/s²)]."""
-
-    p: torch.Tensor
-    R: torch.Tensor
-    xd_dot: torch.Tensor
-    xd_ddot: torch.Tensor
-
-    def row(self, k: int, batch: int) -> "TaskTarget":
-        """Sample ``k`` of a sampled trajectory, expanded to ``batch`` robots."""
-        return TaskTarget(self.p[k:k + 1].expand(batch, 3), self.R[k:k + 1].expand(batch, 3, 3),
-                          self.xd_dot[k:k + 1].expand(batch, 6), self.xd_ddot[k:k + 1].expand(batch, 6))
 
 
 def _smooth_phase(t: torch.Tensor, ramp: float):
@@ -59,24 +55,21 @@ def _smooth_phase(t: torch.Tensor, ramp: float):
 class Trajectory:
     """Base class: a path ``c(φ)`` relative to the start point, timed by a smooth ramp."""
 
-    def __init__(self, start_p: torch.Tensor, start_R: torch.Tensor, period: float, ramp: float):
-        if not period > 0:
-            raise ConfigError(f"trajectory period must be positive, got {period!r}")
-        if ramp < 0:
-            raise ConfigError(f"trajectory ramp must be >= 0 s, got {ramp!r}")
+    def __init__(self, start_p, start_R, period: float, ramp: float):
+        self.period = finite_number(period, "trajectory period", error=ConfigError)
+        self.ramp = finite_number(ramp, "trajectory ramp", allow_zero=True, error=ConfigError)
         self.start_p = torch.as_tensor(start_p, dtype=torch.float64).reshape(3)
-        self.plane = "xy"
         self.start_R = torch.as_tensor(start_R, dtype=torch.float64).reshape(3, 3)
-        self.period, self.ramp = float(period), float(ramp)
+        if not (bool(torch.isfinite(self.start_p).all()) and bool(torch.isfinite(self.start_R).all())):
+            raise ConfigError(f"trajectory start pose must be finite, got {self.start_p.tolist()}")
+        self.plane: Plane = "xy"
 
     def _offset(self, phi: torch.Tensor):
         """Offset from the start and its first two derivatives w.r.t. φ, each ``(T, 3)``."""
         raise NotImplementedError
 
-    def _set_plane(self, plane: str) -> None:
-        if plane not in _PLANES:
-            raise ConfigError(f"plane must be one of {sorted(_PLANES)}, got {plane!r}")
-        self.plane = plane
+    def _set_plane(self, plane: Plane) -> None:
+        self.plane = check_choice(plane, Plane, "trajectory plane", ConfigError)
 
     def _planar(self, phi: torch.Tensor, u, du, ddu, v, dv, ddv):
         """Place a planar curve (u(φ), v(φ)) and its φ-derivatives on the trajectory's plane."""
@@ -93,6 +86,7 @@ class Trajectory:
         return w * s, w * sd, w * sdd
 
     def sample(self, t) -> TaskTarget:
+        """The desired point at times ``t (T,) [s]``: ``TaskTarget`` with leading dimension T."""
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         phi, phid, phidd = self._phase(t)
         c, dc, ddc = self._offset(phi)
@@ -100,8 +94,9 @@ class Trajectory:
         v = dc * phid[:, None]
         a = ddc * (phid**2)[:, None] + dc * phidd[:, None]
         zeros = torch.zeros_like(v)
-        return TaskTarget(p, self.start_R.expand(len(t), 3, 3).clone(), torch.cat([v, zeros], -1),
-                          torch.cat([a, zeros], -1))
+        return TaskTarget(
+            p, self.start_R.expand(len(t), 3, 3).clone(), torch.cat([v, zeros], -1), torch.cat([a, zeros], -1)
+        )
 
 
 class Circle(Trajectory):
@@ -109,13 +104,12 @@ class Circle(Trajectory):
     the base frame (``"xy"``: horizontal), passing through the start point, centre at
     ``start − radius·u1``."""
 
-    def __init__(self, start_p, start_R, radius: float = 0.075, period: float = 2.0, plane: str = "xy",
-                 ramp: float = 1.0):
+    def __init__(
+        self, start_p, start_R, radius: float = 0.075, period: float = 2.0, plane: Plane = "xy", ramp: float = 1.0
+    ):
         super().__init__(start_p, start_R, period, ramp)
-        if not radius > 0:
-            raise ConfigError(f"circle radius must be positive, got {radius!r}")
+        self.radius = finite_number(radius, "circle radius", error=ConfigError)
         self._set_plane(plane)
-        self.radius = float(radius)
 
     def _offset(self, phi):
         r, c, s = self.radius, torch.cos(phi), torch.sin(phi)
@@ -125,13 +119,12 @@ class Circle(Trajectory):
 class FigureEight(Trajectory):
     """Gerono lemniscate through the start point: ``size·(sin φ, sin φ cos φ)`` in the plane."""
 
-    def __init__(self, start_p, start_R, size: float = 0.075, period: float = 4.0, plane: str = "xy",
-                 ramp: float = 1.0):
+    def __init__(
+        self, start_p, start_R, size: float = 0.075, period: float = 4.0, plane: Plane = "xy", ramp: float = 1.0
+    ):
         super().__init__(start_p, start_R, period, ramp)
-        if not size > 0:
-            raise ConfigError(f"figure-eight size must be positive, got {size!r}")
+        self.size = finite_number(size, "figure-eight size", error=ConfigError)
         self._set_plane(plane)
-        self.size = float(size)
 
     def _offset(self, phi):
         A, s, s2 = self.size, torch.sin(phi), torch.sin(2 * phi)
@@ -144,6 +137,8 @@ class PointToPoint(Trajectory):
     def __init__(self, start_p, start_R, displacement=(0.1, 0.0, 0.0), duration: float = 2.0):
         super().__init__(start_p, start_R, period=duration, ramp=0.0)
         self.displacement = torch.as_tensor(displacement, dtype=torch.float64).reshape(3)
+        if not bool(torch.isfinite(self.displacement).all()):
+            raise ConfigError(f"point-to-point displacement must be finite, got {self.displacement.tolist()}")
 
     def sample(self, t) -> TaskTarget:
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
@@ -154,20 +149,32 @@ class PointToPoint(Trajectory):
         sdd = moving * (60 * tau - 180 * tau**2 + 120 * tau**3) / self.period**2
         d = self.displacement
         zeros = torch.zeros(len(t), 3, dtype=t.dtype)
-        return TaskTarget(self.start_p + s[:, None] * d, self.start_R.expand(len(t), 3, 3).clone(),
-                          torch.cat([sd[:, None] * d, zeros], -1), torch.cat([sdd[:, None] * d, zeros], -1))
+        return TaskTarget(
+            self.start_p + s[:, None] * d,
+            self.start_R.expand(len(t), 3, 3).clone(),
+            torch.cat([sd[:, None] * d, zeros], -1),
+            torch.cat([sdd[:, None] * d, zeros], -1),
+        )
 
 
-def make_trajectory(shape: str, start_p, start_R, *, size: float = 0.075, period: float = 2.0, plane: str = "xy",
-                    ramp: float = 1.0, displacement=(0.1, 0.0, 0.0)) -> Trajectory:
+def make_trajectory(
+    shape: TrajectoryShape,
+    start_p,
+    start_R,
+    *,
+    size: float = 0.075,
+    period: float = 2.0,
+    plane: Plane = "xy",
+    ramp: float = 1.0,
+    displacement=(0.1, 0.0, 0.0),
+) -> Trajectory:
     """Build a trajectory by name: ``"circle"``, ``"figure_eight"`` or ``"point_to_point"``."""
+    check_choice(shape, TrajectoryShape, "trajectory shape", ConfigError)
     if shape == "circle":
         return Circle(start_p, start_R, radius=size, period=period, plane=plane, ramp=ramp)
     if shape == "figure_eight":
         return FigureEight(start_p, start_R, size=size, period=period, plane=plane, ramp=ramp)
-    if shape == "point_to_point":
-        return PointToPoint(start_p, start_R, displacement=displacement, duration=period)
-    raise ConfigError(f"trajectory shape must be 'circle', 'figure_eight' or 'point_to_point', got {shape!r}")
+    return PointToPoint(start_p, start_R, displacement=displacement, duration=period)
 
 
 class ValidatedPath(NamedTuple):
@@ -177,55 +184,66 @@ class ValidatedPath(NamedTuple):
     max_joint_margin_used: float  # closest approach to a joint limit [rad]
 
 
-def validate_trajectory(trajectory: Trajectory, kinematics: Kinematics, seconds: float, q_seed, *,
-                        check_dt: float = 0.01, joint_margin: float = 0.02, min_singular_value: float = 0.02,
-                        tolerance: float = 1e-6, newton_iters: int = 20) -> ValidatedPath:
+def validate_trajectory(
+    trajectory: Trajectory,
+    kinematics: Kinematics,
+    seconds: float,
+    q_seed,
+    *,
+    check_dt: float = 0.01,
+    joint_margin: float = 0.02,
+    min_singular_value: float = 0.02,
+    tolerance: float = 1e-6,
+    newton_iters: int = 20,
+) -> ValidatedPath:
     """Solve inverse kinematics along the trajectory before a run, or refuse it.
 
     Starting from ``q_seed (n,)`` (the home pose), each sample (every ``check_dt`` s) is solved by
-    Newton steps on the pose error (eq. 117) from the previous solution, so the arm's branch
-    (elbow up) is kept. Raises :class:`TrajectoryError` naming the time and the desired position
-    when a sample cannot be reached (outside the workspace), a joint comes within
-    ``joint_margin`` of its limit, or ``σ_min(J) < min_singular_value`` (near a singularity).
+    :func:`~torch_nnosc.ik.newton_ik` from the previous solution, so the arm's branch (elbow up)
+    is kept. Raises :class:`TrajectoryError` naming the time and the desired position when a
+    sample cannot be reached (outside the workspace), a joint comes within ``joint_margin`` of its
+    limit, or ``σ_min(J) < min_singular_value`` (near a singularity).
     """
+    seconds = finite_number(seconds, "trajectory horizon", error=ConfigError)
+    check_dt = finite_number(check_dt, "trajectory.check_dt", error=ConfigError)
     n_samples = int(math.floor(seconds / check_dt + 1e-9)) + 1
+    if n_samples > 1_000_000:
+        raise ConfigError(f"trajectory check: {n_samples} samples (seconds / check_dt) is too many")
     t = torch.arange(n_samples, dtype=torch.float64) * check_dt
     target = trajectory.sample(t)
-    dt_, dev = kinematics.dtype, kinematics.device
-    q = torch.as_tensor(q_seed, dtype=dt_, device=dev).reshape(1, -1).clone()
-    lo, hi = kinematics.q_lower, kinematics.q_upper
-    qs = torch.empty(n_samples, q.shape[1], dtype=dt_)
-    smin_path, margin_path = math.inf, math.inf
+    lo, hi = kinematics.q_lower.cpu(), kinematics.q_upper.cpu()
+    worst = {"smin": math.inf, "margin": math.inf}
 
     def where(k: int) -> str:
         p = target.p[k].tolist()
         return f"t = {t[k].item():.3f} s, desired position [{p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}] m"
 
-    for k in range(n_samples):
-        pd, Rd = target.p[k:k + 1].to(dt_), target.R[k:k + 1].to(dt_)
-        err = None
-        for _ in range(newton_iters):
-            p, R, J = kinematics.fk_jacobian_tensor(q)
-            err = pose_error(pd, Rd, p, R)
-            if float(err.abs().max()) < tolerance:
-                break
-            try:
-                q = q + guarded_solve(J, err, min_singular_value=1e-6)
-            except SingularityError:
-                raise TrajectoryError(f"trajectory passes through a singularity at {where(k)}") from None
-        if err is None or float(err.abs().max()) >= tolerance:
-            raise TrajectoryError(f"trajectory leaves the workspace at {where(k)} "
-                                  f"(pose error {float(err.abs().max()):.2e} after {newton_iters} Newton steps)")
-        smin = float(torch.linalg.svdvals(kinematics.chain().jacobian_tensor(q))[0, -1])
+    def check(k: int, q: torch.Tensor) -> None:
+        smin = float(torch.linalg.svdvals(kinematics.fk_jacobian_tensor(q)[2])[0, -1])
         if smin < min_singular_value:
-            raise TrajectoryError(f"trajectory comes near a singularity at {where(k)}: smallest singular "
-                                  f"value of J {smin:.3g} < {min_singular_value:g}")
-        margin = float(torch.minimum(q - lo, hi - q).min())
-        if margin < joint_margin:
-            j = int(torch.argmin(torch.minimum(q - lo, hi - q)))
-            raise TrajectoryError(f"trajectory exceeds the limits of joint {j + 1} at {where(k)} "
-                                  f"(q{j + 1} = {float(q[0, j]):.3f} rad, limits "
-                                  f"[{float(lo[j]):.3f}, {float(hi[j]):.3f}], margin {joint_margin} rad)")
-        smin_path, margin_path = min(smin_path, smin), min(margin_path, margin)
-        qs[k] = q[0].cpu()
-    return ValidatedPath(t, qs, smin_path, margin_path)
+            raise TrajectoryError(
+                f"trajectory comes near a singularity at {where(k)}: smallest singular "
+                f"value of J {smin:.3g} < {min_singular_value:g}"
+            )
+        qc = q[0].cpu()
+        gap = torch.minimum(qc - lo, hi - qc)
+        if float(gap.min()) < joint_margin:
+            j = int(torch.argmin(gap))
+            raise TrajectoryError(
+                f"trajectory exceeds the limits of joint {j + 1} at {where(k)} "
+                f"(q{j + 1} = {float(qc[j]):.3f} rad, limits "
+                f"[{float(lo[j]):.3f}, {float(hi[j]):.3f}], margin {joint_margin} rad)"
+            )
+        worst["smin"] = min(worst["smin"], smin)
+        worst["margin"] = min(worst["margin"], float(gap.min()))
+
+    try:
+        qs = newton_ik(kinematics, target, q_seed, tolerance=tolerance, iterations=newton_iters, on_solution=check)
+    except IKFailure as exc:
+        if exc.reason == "singular":
+            raise TrajectoryError(f"trajectory passes through a singularity at {where(exc.index)}") from None
+        raise TrajectoryError(
+            f"trajectory leaves the workspace at {where(exc.index)} "
+            f"(pose error {exc.residual:.2e} after {newton_iters} Newton steps)"
+        ) from None
+    return ValidatedPath(t, qs, worst["smin"], worst["margin"])

@@ -1,8 +1,8 @@
 <!--
-  Unimation PUMA 560: the single description of the robot in torch_nnosc.
-  MuJoCo simulates this file; torch_nnosc.robot parses the same file (without MuJoCo) to
-  build the pytorch-kinematics chain and the rigid-body model, so simulation and control read
-  the same numbers.
+  Unimation PUMA 560: the single description of the robot in torch_nnosc (the default robot).
+  MuJoCo compiles this file; torch_nnosc.robot reads the compiled model to build the
+  pytorch-kinematics chain and the rigid-body model, and torch_nnosc.sim simulates it, so
+  simulation and control read the same numbers.
 
   Sources (see README, "The PUMA 560 model", for the full table):
     * kinematics: standard Denavit-Hartenberg parameters and joint limits of Robotics Toolbox

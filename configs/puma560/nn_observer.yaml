@@ -1,22 +1,27 @@
-# NN adaptive controller with velocity observer (eqs. 17-32, 71-78, 112-117): the paper's method.
-# Every key is listed; these values are also the built-in defaults (tests/test_config.py checks).
-# Task-space vectors are [x, y, z, rx, ry, rz] (or one number for all six).
+# NN adaptive controller with velocity observer (eqs. 17-32, 71-78, 112-117) on the PUMA 560: the
+# paper's method. Every key is listed; these values are also the built-in defaults
+# (tests/test_config.py checks). Task-space vectors are [x, y, z, rx, ry, rz] (or one number for
+# all six); a gain may also be {per_robot: [...]} or {value: v, spread: s, seed: k} (run.batch_size).
 name: nn_observer
 
+robot:
+  model: puma560               # puma560 | ur5e | panda | path/to/model.xml | path/to/model.urdf
+  ee_site: null                # end-effector site (null: "ee", else "attachment_site")
+
 controller:
-  type: nn_observer            # nn_observer | nn_filtered | lagrangian
+  type: nn_observer            # nn_observer | nn_filtered | lagrangian (each has its own keys)
   lambda_1: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0]   # Λ1 [1/s], eqs. (18), (20), (21)
   lambda_2: 60.0               # Λ2 [1/s], eqs. (19), (31), (32)
   l_D: 300.0                   # lD [1/s], observer gain, eqs. (31), (32); dt*(lD+Λ2) must stay < 1
   xdot_max: [1.0, 1.0, 1.0, 3.0, 3.0, 3.0]         # clamp of the estimated velocity [m/s; rad/s]
-  lam: 20.0                    # Λ of the filtered-velocity controller (unused here)
-  Kp: 400.0                    # Lagrangian baseline gains (unused here)
-  Kv: 40.0
-  filter_cutoff_hz: 20.0       # backward-difference low-pass (unused here)
-  filter_order: 2
   min_singular_value: 0.001    # smallest σ(J) accepted before a SingularityError
   adapt: true                  # run the update laws
-  compile: true                # torch.compile the control kernel (one-off ~15 s, then ~2x faster)
+  compile: true                # compile the control step ahead of time (one-off ~30 s, cached)
+  null_space:                  # posture term of a redundant arm (n > 6); unused on the PUMA
+    Kp: 20.0                   # [N m/rad] toward the home posture
+    Kv: 4.0                    # [N m s/rad] on filtered joint velocity
+    filter_cutoff_hz: 20.0
+    filter_order: 2
 
 networks:
   hidden: 10                   # N2 hidden nodes, the same for all four networks (as in the paper)
@@ -62,13 +67,16 @@ networks:
     kappa: null
 
 plant:
-  control_period: 0.001        # [s]; physics substeps at the MJCF's 0.5 ms
+  control_period: 0.001        # [s]; physics substeps at the model's timestep (0.5 ms)
+  timestep: null               # [s] physics step (null: the model's)
   friction: true               # joint friction of eq. (6): viscous, asymmetric Coulomb, stiction, Stribeck
   friction_smoothing: 0.01     # [rad/s] width of the sgn ramp
-  quantize: true               # encoder quantisation (1000 counts per motor revolution)
+  quantize: true               # encoder quantisation (the robot's encoder resolution)
   noise_std: 0.0               # [rad] Gaussian measurement noise before quantisation
   payload_mass: 0.0            # [kg] at the tool; the controllers are not told
-  seed: 0
+  payload_at: 0.0              # [s] time of each run at which the payload is picked up
+  seed: 0                      # measurement-noise generator
+  threads: null                # MuJoCo batch threads (null: 1 below 64 robots, else all CPUs)
 
 trajectory:
   shape: circle                # circle | figure_eight | point_to_point
@@ -87,12 +95,13 @@ warmup:
 logging:
   tensorboard: true
   stride: 10                   # log every 10 control steps
-  model_stride: 50             # compare ĝx, M̂x with the model every 50 steps (0: off)
+  model_stride: 500            # compare ĝx, M̂x with the model every 500 steps (0: off)
   progress: true
 
 run:
-  device: cpu
-  dtype: float64
-  divergence_bound_m: 0.1      # stop a run whose position error exceeds this [m]
+  device: cpu                  # cpu | cuda
+  dtype: float64               # float64 | float32
+  batch_size: 1                # robots simulated together (each with its own weights and gains)
+  divergence_bound_m: 0.1      # stop a robot whose position error exceeds this [m]
   stability_policy: raise      # forward-Euler products >= 1: raise | warn | ignore
   threads: 1                   # torch CPU threads (small tensors: 1 is fastest)

@@ -1,0 +1,328 @@
+"""Benchmarks of torch_nnosc, in one run: medians, single-threaded torch, JSON with ``--json``.
+
+Sections (``--only`` picks some):
+
+* ``steps``: one ``controller(q, target)`` call at B = 1 for the three controllers, eager and
+  compiled (AOTInductor), and ``anchor_osc_step_us``: a model-based operational-space step of the
+  same arm written with MuJoCo's C functions and numpy (what a user would otherwise write).
+* ``plant``: one plant step (1 ms: two 0.5 ms physics substeps, friction callback, saturation,
+  encoder quantisation) against the same substeps of bare ``mj_step`` on the same model.
+* ``loop``: ``closed_loop_wall_per_sim_s``, the closed loop as ``nnosc train`` runs it (plant,
+  compiled observer controller, recording), wall seconds per simulated second.
+* ``batch``: ``robot_steps_per_s`` of that closed loop for B = 1 … 4096, float64 and float32.
+* ``ops``: arithmetic operations per control cycle of the four networks (paper section 7).
+
+The ratios ``observer_step_us / anchor_osc_step_us`` and ``plant_step_us / bare_mj_step_us`` are
+taken from figures measured in this run. Compiled kernels are cached (first run of a
+configuration compiles for 20-40 s, outside the timings).
+
+    python scripts/bench.py [--json bench.json] [--robot puma560] [--only steps plant loop batch ops]
+                            [--batches 1 16 256 1024 4096] [--seconds 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+import mujoco
+import numpy as np
+import torch
+
+from torch_nnosc._io import atomic_write_text
+from torch_nnosc.build import build_controller, build_trajectory
+from torch_nnosc.config import load_config
+from torch_nnosc.experiment import Experiment
+from torch_nnosc.sim import Plant
+
+SECTIONS = ("steps", "plant", "loop", "batch", "ops")
+
+
+def median_us(fn, calls: int, repeats: int = 7, warmup: int = 20) -> float:
+    """Median over ``repeats`` of the mean time per call of ``fn`` [µs]."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        samples.append((time.perf_counter() - t0) / calls * 1e6)
+    return statistics.median(samples)
+
+
+def machine() -> dict:
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "mujoco": mujoco.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+
+
+# --- steps --------------------------------------------------------------------------------------
+def controller_step_us(robot: str, name: str, compile: bool) -> float:
+    cfg = load_config(name, [f"controller.compile={str(compile).lower()}"], robot=robot)
+    controller = build_controller(cfg)
+    traj, path = build_trajectory(cfg, controller.kinematics)
+    target = traj.sample(torch.arange(2000, dtype=torch.float64) * 1e-3)
+    rows = [target.row(k, 1) for k in range(2000)]
+    q = path.q[:1].clone()
+    k = [0]
+
+    def call():
+        controller(q, rows[k[0] % 2000])
+        k[0] += 1
+
+    call()  # compiles (or loads the cached kernel) outside the timing
+    return median_us(call, 500)
+
+
+class AnchorOSC:
+    """Model-based OSC with MuJoCo's C functions and numpy, the reference a user would write:
+
+        τ = Jᵀ Mx (ẍd + Kv (ẋd − J q̇) + Kp e − J̇ q̇) + qfrc_bias,   Mx = (J M⁻¹ Jᵀ)⁻¹
+
+    with ``q̇`` from a backward difference of the reading, ``M`` from ``mj_fullM``, ``qfrc_bias``
+    (Coriolis and gravity) from ``mj_fwdVelocity``, ``J``, ``J̇`` from ``mj_jacSite``/``mj_jacDot``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, site: int, dt: float):
+        self.m, self.d = model, mujoco.MjData(model)
+        self.site, self.dt = site, dt
+        n = model.nv
+        self.J, self.Jd = np.zeros((6, n)), np.zeros((6, n))
+        self.M = np.zeros((n, n))
+        self.q_prev = None
+        self.Kp = np.array([900.0] * 3 + [100.0] * 3)
+        self.Kv = np.array([60.0] * 3 + [20.0] * 3)
+
+    def __call__(self, q: np.ndarray, pd, Rd, vd, ad) -> np.ndarray:
+        m, d = self.m, self.d
+        qd = np.zeros_like(q) if self.q_prev is None else (q - self.q_prev) / self.dt
+        self.q_prev = q.copy()
+        d.qpos[:], d.qvel[:] = q, qd
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_jacSite(m, d, self.J[:3], self.J[3:], self.site)
+        mujoco.mj_jacDot(m, d, self.Jd[:3], self.Jd[3:], d.site_xpos[self.site], m.site_bodyid[self.site])
+        mujoco.mj_fullM(m, self.M, d.qM) if hasattr(d, "qM") else mujoco.mj_fullM(m, d, self.M)
+        R = d.site_xmat[self.site].reshape(3, 3)
+        e = np.concatenate([pd - d.site_xpos[self.site], -0.5 * np.cross(Rd, R, axis=0).sum(axis=1)])
+        J = self.J
+        a = ad + self.Kv * (vd - J @ qd) + self.Kp * e - self.Jd @ qd
+        M_inv_JT = np.linalg.solve(self.M, J.T)
+        Mx = np.linalg.inv(J @ M_inv_JT)
+        return J.T @ (Mx @ a) + d.qfrc_bias
+
+
+def anchor_step_us(robot: str) -> float:
+    cfg = load_config("lagrangian", robot=robot)
+    plant = Plant(1, robot, control_period=cfg.plant.control_period)
+    kin = build_controller(cfg).kinematics
+    traj, path = build_trajectory(cfg, kin)
+    target = traj.sample(torch.arange(2000, dtype=torch.float64) * 1e-3)
+    p, R, v, a = (x.numpy() for x in target)
+    osc = AnchorOSC(plant.model, plant.model.site(plant.robot.ee_site).id, cfg.plant.control_period)
+    q = path.q[0].numpy().copy()
+    k = [0]
+
+    def call():
+        i = k[0] % 2000
+        osc(q, p[i], R[i], v[i], a[i])
+        k[0] += 1
+
+    return median_us(call, 500)
+
+
+def section_steps(robot: str, compile: bool) -> dict:
+    out = {}
+    for name in ("nn_observer", "nn_filtered", "lagrangian"):
+        short = name.replace("nn_", "")
+        out[f"{short}_step_us_eager"] = controller_step_us(robot, name, False)
+        if compile:
+            out[f"{short}_step_us"] = controller_step_us(robot, name, True)
+        print(
+            f"  {name}: eager {out[f'{short}_step_us_eager']:.1f} µs"
+            + (f", compiled {out[f'{short}_step_us']:.1f} µs" if compile else ""),
+            flush=True,
+        )
+    out["anchor_osc_step_us"] = anchor_step_us(robot)
+    key = "observer_step_us" if compile else "observer_step_us_eager"
+    out["observer_over_anchor"] = out[key] / out["anchor_osc_step_us"]
+    out["observer_eager_over_anchor"] = out["observer_step_us_eager"] / out["anchor_osc_step_us"]
+    print(
+        f"  anchor OSC (MuJoCo C + numpy): {out['anchor_osc_step_us']:.1f} µs; observer / anchor "
+        f"{out['observer_over_anchor']:.2f} (eager {out['observer_eager_over_anchor']:.2f})",
+        flush=True,
+    )
+    return out
+
+
+# --- plant --------------------------------------------------------------------------------------
+def section_plant(robot: str) -> dict:
+    plant = Plant(1, robot, nthread=1)
+    home = plant.robot.keyframe("home")
+    tau = torch.zeros(1, plant.robot.n_dof, dtype=torch.float64)
+    count = [0]
+
+    def step():
+        if count[0] % 200 == 0:  # stay near home (zero torque: the arm falls)
+            plant.reset(home)
+        plant.step(tau)
+        count[0] += 1
+
+    plant_us = median_us(step, 1000)
+    m = plant.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = home
+    nsub = plant.substeps
+    count[0] = 0
+
+    def bare():
+        if count[0] % 200 == 0:
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = home
+        for _ in range(nsub):
+            mujoco.mj_step(m, d)
+        count[0] += 1
+
+    bare_us = median_us(bare, 1000)
+    out = {
+        "plant_step_us": plant_us,
+        "bare_mj_step_us": bare_us,
+        "plant_over_bare": plant_us / bare_us,
+        "substeps": nsub,
+        "friction_backend": plant.friction_backend,
+    }
+    print(
+        f"  plant step {plant_us:.1f} µs, bare {nsub} x mj_step {bare_us:.1f} µs: ratio {out['plant_over_bare']:.2f}",
+        flush=True,
+    )
+    return out
+
+
+# --- closed loop ----------------------------------------------------------------------------------
+def closed_loop(robot: str, batch: int, dtype: str, seconds: float, compile: bool) -> tuple[float, float]:
+    """Wall seconds per simulated second and robot-steps per second of the recorded closed loop."""
+    cfg = load_config(
+        "nn_observer",
+        [
+            f"controller.compile={str(compile).lower()}",
+            "logging.tensorboard=false",
+            f"run.batch_size={batch}",
+            f"run.dtype={dtype}",
+        ],
+        robot=robot,
+    )
+    exp = Experiment(cfg)
+    exp.run(seconds=0.01)  # compile / load the kernel outside the timing
+    t0 = time.perf_counter()
+    rec = exp.run(seconds=seconds)
+    wall = time.perf_counter() - t0
+    sim = rec.metrics.seconds
+    steps = sim / cfg.plant.control_period
+    return wall / sim, batch * steps / wall
+
+
+def section_loop(robot: str, seconds: float, compile: bool) -> dict:
+    per_s, _ = closed_loop(robot, 1, "float64", seconds, compile)
+    print(
+        f"  closed loop (plant + observer controller + recording, B = 1): {per_s:.3f} s wall per simulated s",
+        flush=True,
+    )
+    return {"closed_loop_wall_per_sim_s": per_s, "seconds": seconds, "compiled": compile}
+
+
+def section_batch(robot: str, batches: list[int], compile: bool) -> dict:
+    out: dict = {}
+    for dtype in ("float64", "float32"):
+        rows = {}
+        for B in batches:
+            seconds = min(2.0, max(0.05, 200.0 / B))  # about 200 s of robot time per point
+            # the compiled kernel pays where the per-call overhead dominates; above it eager is as fast
+            use_compile = compile and B <= 64
+            _, rate = closed_loop(robot, B, dtype, seconds, use_compile)
+            rows[str(B)] = {"robot_steps_per_s": rate, "seconds": seconds, "compiled": use_compile}
+            print(
+                f"  B = {B:>5} {dtype}: {rate:12,.0f} robot-steps/s ({'compiled' if use_compile else 'eager'})",
+                flush=True,
+            )
+        out[dtype] = rows
+    return {"robot_steps_per_s": out, "plant_threads": "1 below 64 robots, else all CPUs"}
+
+
+# --- operation count ----------------------------------------------------------------------------
+def operations_per_cycle(n_dof: int = 6, n_hidden: int = 10, m: int = 6) -> dict[str, int]:
+    """Arithmetic operations (additions, multiplications, one per exp/division) of one control
+    cycle of the four networks: forward passes, the eight updates of eqs. (71)-(78) with their
+    Euler step and norm checks, and F = M̂F* + B̂ẋr + ĝ + τ̂ (for comparison with section 7).
+
+    Per network with N1 inputs, N2 hidden nodes and P outputs: Vᵀz 2·N1·N2; sigmoid and σ' 7·N2;
+    output 2·N2·P; Ẇ (outer product, leakage, gain) 4·N2·P; back-propagated Wᵀ-sum 2·N2·P; V̇
+    4·N1·N2 + N2; Euler steps 2·(N2·P + N1·N2); norms 2·(N2·P + N1·N2); plus 36 for ``s yᵀ`` of
+    the matrix networks.
+    """
+    n_q = 1 + 2 * n_dof
+    nets = {"M": (n_q, m * m), "B": (n_q + m, m * m), "g": (n_q, m), "tau": (n_q + n_dof, m)}
+    out = {}
+    for name, (N1, P) in nets.items():
+        N2 = n_hidden
+        ops = 2 * N1 * N2 + 7 * N2 + 2 * N2 * P + 4 * N2 * P + 2 * N2 * P + 4 * N1 * N2 + N2
+        ops += 4 * (N2 * P + N1 * N2)
+        if m * m == P:
+            ops += m * m
+        out[name] = ops
+    out["force"] = 2 * (2 * m * m) + 3 * m
+    out["total"] = sum(out.values())
+    return out
+
+
+def section_ops() -> dict:
+    ops = operations_per_cycle()
+    by_hidden = {h: operations_per_cycle(n_hidden=h)["total"] for h in (10, 50, 100, 108)}
+    print(f"  operations per cycle (N2 = 10): {ops['total']:,} (paper, section 7: ~163,800); by N2: {by_hidden}")
+    return {"operations_per_cycle": ops, "operations_by_hidden": by_hidden, "paper_operations": 163800}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--robot", default="puma560")
+    ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 16, 256, 1024, 4096])
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of the closed-loop timing")
+    ap.add_argument("--no-compile", action="store_true", help="eager only (no AOTInductor kernels)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    compile = not args.no_compile
+    result: dict = {
+        "machine": machine(),
+        "robot": args.robot,
+        "command": "python scripts/bench.py " + " ".join(os.sys.argv[1:]),
+    }
+    for name in args.only:
+        print(f"[{name}]", flush=True)
+        if name == "steps":
+            result.update(section_steps(args.robot, compile))
+        elif name == "plant":
+            result.update(section_plant(args.robot))
+        elif name == "loop":
+            result.update(section_loop(args.robot, args.seconds, compile))
+        elif name == "batch":
+            result.update(section_batch(args.robot, args.batches, compile))
+        else:
+            result.update(section_ops())
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

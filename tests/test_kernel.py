@@ -1,0 +1,107 @@
+"""The control step compiled ahead of time (AOTInductor) against the eager step, and the eager fallback."""
+
+import copy
+import warnings
+
+import pytest
+import torch
+from torch import nn
+
+from torch_nnosc._kernel import Kernel
+from torch_nnosc.build import build_controller, build_plant, build_trajectory
+from torch_nnosc.config import load_config
+from torch_nnosc.controllers import NNObserverController
+from torch_nnosc.kinematics import Kinematics
+from torch_nnosc.targets import TaskTarget
+
+DT = 1e-3
+
+
+@pytest.mark.slow
+def test_compiled_controller_gives_the_eager_torques_over_two_seconds():
+    """PUMA observer preset in float64, 2 s of closed loop: the compiled controller, fed the readings
+    of the plant that the eager controller drives, gives the eager torques (1e-9) at every step and
+    ends with the same weights. One configuration only: its first compilation takes 20-40 s (cached
+    in $TORCH_NNOSC_CACHE afterwards)."""
+    cfg = load_config("nn_observer")
+    assert cfg.controller.compile and cfg.run.dtype == "float64"
+    compiled = build_controller(cfg)
+    eager_cfg = copy.deepcopy(cfg)
+    eager_cfg.controller.compile = False
+    eager = build_controller(eager_cfg)
+    plant = build_plant(cfg)
+    traj, path = build_trajectory(cfg, eager.kinematics)
+    n = 2000
+    target = traj.sample(torch.arange(n) * DT)
+    q = plant.reset(path.q[0])
+    compiled.reset()
+    eager.reset()
+    for k in range(n):
+        t = target.row(k, 1)
+        tau_eager = eager(q, t)
+        tau_compiled = compiled(q.clone(), t)
+        torch.testing.assert_close(tau_compiled, tau_eager, rtol=1e-9, atol=1e-9, msg=f"step {k}")
+        q = plant.step(tau_eager)
+    assert compiled.compiled and not eager.compiled
+    assert float(eager.networks.weight_norms()["W_g"]) > 1.0  # the weights really adapted
+    for key, value in eager.state_dict().items():
+        torch.testing.assert_close(compiled.state_dict()[key], value, rtol=1e-9, atol=1e-9, msg=key)
+    torch.testing.assert_close(compiled.last["s"], eager.last["s"], rtol=1e-9, atol=1e-9)
+
+
+class _Unexportable(nn.Module):
+    """A step that leaves torch (a numpy round trip): torch.export cannot trace it."""
+
+    def forward(self, x, y):
+        return torch.from_numpy(x.numpy() * 2.0) + y, x.sum()
+
+
+def test_a_kernel_that_cannot_be_exported_warns_and_runs_eagerly(tmp_path, monkeypatch):
+    """compile=True on an unexportable module: one RuntimeWarning, then the module's own outputs,
+    compiled is False, and no package is left in the cache."""
+    monkeypatch.setenv("TORCH_NNOSC_CACHE", str(tmp_path))
+    module = _Unexportable()
+    kernel = Kernel(module, "unexportable-test", compile=True)
+    x, y = torch.arange(6, dtype=torch.float64).reshape(2, 3), torch.ones(2, 3, dtype=torch.float64)
+    with pytest.warns(RuntimeWarning, match="compiling the control step failed .*running it eagerly"):
+        out = kernel(0, x, y)
+    expected = module(x, y)
+    assert len(out) == 2
+    for a, b in zip(out, expected, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not kernel.compiled and kernel.failed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the fallback warns once, not per call
+        torch.testing.assert_close(kernel(1, 2 * x, y)[0], 4 * x + y, rtol=0, atol=0)
+    assert not list(tmp_path.rglob("*.pt2"))
+    eager = Kernel(module, "unexportable-test", compile=False)
+    assert not eager.compiled
+    torch.testing.assert_close(eager(0, x, y)[0], expected[0], rtol=0, atol=0)
+
+
+def test_a_controller_whose_export_fails_falls_back_to_the_same_torques(tmp_path, monkeypatch, home_q):
+    """A compile=True controller whose export raises (an empty cache, so it must export) warns, reports
+    compiled = False and gives the eager controller's torques and state exactly."""
+    monkeypatch.setenv("TORCH_NNOSC_CACHE", str(tmp_path))
+
+    def broken_export(*args, **kwargs):
+        raise RuntimeError("export is not available here")
+
+    monkeypatch.setattr(torch.export, "export", broken_export)
+    fallback = NNObserverController(compile=True)
+    eager = NNObserverController(compile=False)
+    home = home_q.clone()
+    p, R = Kinematics().forward_kinematics(home)
+    z = torch.zeros(1, 6, dtype=torch.float64)
+    target = TaskTarget(p, R, z, z)
+    with pytest.warns(RuntimeWarning, match="export is not available here"):
+        first = fallback(home.clone(), target)
+    torch.testing.assert_close(first, eager(home.clone(), target), rtol=0, atol=0)
+    for k in range(1, 30):
+        q = home + 1e-4 * k  # the arm sags: the weights adapt
+        torch.testing.assert_close(fallback(q.clone(), target), eager(q.clone(), target), rtol=0, atol=0)
+    assert not fallback.compiled
+    assert float(eager.networks.weight_norms()["W_g"]) > 0.0
+    for key, value in eager.state_dict().items():
+        assert torch.equal(fallback.state_dict()[key], value), key
+    assert not list(tmp_path.rglob("*.pt2"))

@@ -1,0 +1,123 @@
+"""Running a controller's pure step function: eagerly, or compiled ahead of time with AOTInductor.
+
+A control step at B = 1 is a few hundred tiny tensor operations: its cost is per-operation
+overhead, not arithmetic. ``torch.compile`` removes most of it but keeps Python on the call path
+(guards, a Python wrapper around the generated kernels). :class:`Kernel` instead exports the step
+once (``torch.export``), compiles it with AOTInductor into a shared library and calls that
+library directly: one C++ call per control step. The library depends on the step's static
+configuration and constants (robot, batch size, dtype, device, network size, bound mode, ...),
+all of which go into its cache key; it is cached on disk (``$TORCH_NNOSC_CACHE``, default
+``~/.cache/torch_nnosc``), so only the first run of a configuration pays the compilation
+(about 20-40 s on a laptop-class CPU).
+
+If export or compilation fails (no C++ compiler, an unsupported operation), the step runs
+eagerly, with a warning, and computes the same thing.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import os
+import tempfile
+import warnings
+from importlib import resources
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from . import __version__
+from ._io import cache_dir
+
+__all__ = ["Kernel"]
+
+log = logging.getLogger(__name__)
+
+
+@functools.lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """A digest of the package's source: any change to the code invalidates every cached kernel."""
+    h = hashlib.sha256(f"{torch.__version__}|{__version__}".encode())
+    root = Path(str(resources.files("torch_nnosc")))
+    for path in sorted(root.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+class Kernel:
+    """``kernel(*tensors) -> tuple[Tensor, ...]`` through ``module.forward``, eagerly or compiled.
+
+    Args:
+        module: an ``nn.Module`` whose ``forward`` is a pure function of its tensor arguments
+            (its own tensors are constants: they are baked into the compiled library).
+        key: a string naming everything the module's computation depends on besides the
+            argument shapes, dtypes and device (static configuration, robot constants).
+        compile: compile ahead of time (AOTInductor) on the first call, else run eagerly.
+    """
+
+    def __init__(self, module: nn.Module, key: str, compile: bool):
+        self.module = module
+        self.key = key
+        self.compile = bool(compile)
+        self._runners: dict[tuple, object] = {}
+        self.failed: str | None = None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether calls go through a compiled library (false after an eager fallback)."""
+        return self.compile and self.failed is None
+
+    def __call__(self, variant, *args: torch.Tensor) -> tuple:
+        """Run on ``args``. ``variant`` is a hashable the caller changes whenever an argument's shape,
+        dtype or device may change (checking every argument would cost more than the step)."""
+        if not self.compiled:
+            return self.module(*args)
+        runner = self._runners.get(variant)
+        if runner is None:
+            sig = tuple((tuple(a.shape), a.dtype, a.device.type, a.device.index) for a in args)
+            runner = self._build(sig, args)
+            if runner is None:
+                return self.module(*args)
+            self._runners[variant] = runner
+        return runner(list(args))
+
+    def _path(self, sig: tuple) -> Path:
+        digest = hashlib.sha256(f"{_source_digest()}|{self.key}|{sig}".encode()).hexdigest()[:24]
+        return cache_dir() / "kernels" / f"{type(self.module).__name__}_{digest}.pt2"
+
+    def _build(self, sig: tuple, args: tuple):
+        path = self._path(sig)
+        try:
+            if not path.is_file():
+                log.info("compiling the control step with AOTInductor (one-off, cached in %s)", path.parent)
+                with torch.no_grad():
+                    exported = torch.export.export(self.module, tuple(a.contiguous() for a in args), strict=False)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
+                os.close(fd)
+                try:
+                    inductor_log = logging.getLogger("torch._inductor")
+                    level = inductor_log.level
+                    inductor_log.setLevel(logging.ERROR)  # "missing c-shim, using proxy executor": expected
+                    try:
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            torch._inductor.aoti_compile_and_package(exported, package_path=tmp)
+                    finally:
+                        inductor_log.setLevel(level)
+                    os.replace(tmp, path)  # atomic: another process never loads half a package
+                finally:
+                    Path(tmp).unlink(missing_ok=True)
+            # the loader's flat entry point: the package's pytree wrapper costs more than the step
+            return torch._inductor.aoti_load_package(str(path)).loader.run
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # any failure of export/compilation: the eager path computes the same
+            self.failed = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300] if str(exc) else ''}"
+            warnings.warn(
+                f"compiling the control step failed ({self.failed}); running it eagerly", RuntimeWarning, stacklevel=3
+            )
+            return None
