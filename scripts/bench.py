@@ -67,7 +67,8 @@ def machine() -> dict:
 
 
 # --- steps --------------------------------------------------------------------------------------
-def controller_step_us(robot: str, name: str, compile: bool) -> float:
+def controller_step_call(robot: str, name: str, compile: bool):
+    """A zero-argument call of one control step at B = 1 (kernel compiled or loaded here)."""
     cfg = load_config(name, [f"controller.compile={str(compile).lower()}"], robot=robot)
     controller = build_controller(cfg)
     traj, path = build_trajectory(cfg, controller.kinematics)
@@ -81,7 +82,7 @@ def controller_step_us(robot: str, name: str, compile: bool) -> float:
         k[0] += 1
 
     call()  # compiles (or loads the cached kernel) outside the timing
-    return median_us(call, 500)
+    return call
 
 
 class AnchorOSC:
@@ -122,7 +123,7 @@ class AnchorOSC:
         return J.T @ (Mx @ a) + d.qfrc_bias
 
 
-def anchor_step_us(robot: str) -> float:
+def anchor_step_call(robot: str):
     cfg = load_config("lagrangian", robot=robot)
     plant = Plant(1, robot, control_period=cfg.plant.control_period)
     kin = build_controller(cfg).kinematics
@@ -138,30 +139,43 @@ def anchor_step_us(robot: str) -> float:
         osc(q, p[i], R[i], v[i], a[i])
         k[0] += 1
 
-    return median_us(call, 500)
+    return call
 
 
-def section_steps(robot: str, compile: bool) -> dict:
-    out = {}
+def section_steps(robot: str, compile: bool, rounds: int = 5) -> dict:
+    """Every step is timed in each of ``rounds`` interleaved rounds (so a slow spell of a shared
+    machine hits all of them alike); medians over the rounds, ratios per round, then the median."""
+    calls = {}
     for name in ("nn_observer", "nn_filtered", "lagrangian"):
         short = name.replace("nn_", "")
-        out[f"{short}_step_us_eager"] = controller_step_us(robot, name, False)
+        calls[f"{short}_step_us_eager"] = controller_step_call(robot, name, False)
         if compile:
-            out[f"{short}_step_us"] = controller_step_us(robot, name, True)
+            calls[f"{short}_step_us"] = controller_step_call(robot, name, True)
+    calls["anchor_osc_step_us"] = anchor_step_call(robot)
+    samples: dict[str, list[float]] = {key: [] for key in calls}
+    for _ in range(rounds):
+        for key, call in calls.items():
+            samples[key].append(median_us(call, 200, repeats=3))
+    out = {key: statistics.median(v) for key, v in samples.items()}
+    key = "observer_step_us" if compile else "observer_step_us_eager"
+    out["observer_over_anchor"] = statistics.median(
+        [o / a for o, a in zip(samples[key], samples["anchor_osc_step_us"], strict=True)]
+    )
+    out["observer_eager_over_anchor"] = statistics.median(
+        [o / a for o, a in zip(samples["observer_step_us_eager"], samples["anchor_osc_step_us"], strict=True)]
+    )
+    for name in ("observer", "filtered", "lagrangian"):
         print(
-            f"  {name}: eager {out[f'{short}_step_us_eager']:.1f} µs"
-            + (f", compiled {out[f'{short}_step_us']:.1f} µs" if compile else ""),
+            f"  {name}: eager {out[f'{name}_step_us_eager']:.1f} µs"
+            + (f", compiled {out[f'{name}_step_us']:.1f} µs" if compile else ""),
             flush=True,
         )
-    out["anchor_osc_step_us"] = anchor_step_us(robot)
-    key = "observer_step_us" if compile else "observer_step_us_eager"
-    out["observer_over_anchor"] = out[key] / out["anchor_osc_step_us"]
-    out["observer_eager_over_anchor"] = out["observer_step_us_eager"] / out["anchor_osc_step_us"]
     print(
         f"  anchor OSC (MuJoCo C + numpy): {out['anchor_osc_step_us']:.1f} µs; observer / anchor "
         f"{out['observer_over_anchor']:.2f} (eager {out['observer_eager_over_anchor']:.2f})",
         flush=True,
     )
+    out["rounds"] = rounds
     return out
 
 
@@ -246,8 +260,7 @@ def section_batch(robot: str, batches: list[int], compile: bool) -> dict:
         rows = {}
         for B in batches:
             seconds = min(2.0, max(0.05, 200.0 / B))  # about 200 s of robot time per point
-            # the compiled kernel pays where the per-call overhead dominates; above it eager is as fast
-            use_compile = compile and B <= 64
+            use_compile = compile  # one kernel per batch size (compiled once, then cached)
             _, rate = closed_loop(robot, B, dtype, seconds, use_compile)
             rows[str(B)] = {"robot_steps_per_s": rate, "seconds": seconds, "compiled": use_compile}
             print(

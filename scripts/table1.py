@@ -1,9 +1,10 @@
 """The paper's experiment for all three controllers: Table 1 beside the paper's figures.
 
-A thin wrapper over ``nnosc compare`` (torch_nnosc.experiment.run_table1):
+A thin wrapper over ``nnosc compare`` (torch_nnosc.experiment.run_table1), same options:
 
-    python scripts/table1.py [--passes 5] [--seconds 60] [--json table1.json]
-                             [--shape circle] [--size 0.075] [--period 2] [--offset X Y Z] [--payload KG]
+    python scripts/table1.py [--robot puma560|ur5e|panda|PATH] [--passes 5] [--seconds 60] [--json table1.json]
+                             [--shape circle] [--size 0.075] [--period 2] [--offset X Y Z]
+                             [--payload KG] [--payload-at S] [--controllers ...]
 """
 
 import sys

@@ -1,6 +1,6 @@
 """Warm-up training: a thin wrapper over ``nnosc train`` (same options).
 
-python scripts/train.py [--config FILE|PRESET] [--out DIR] [--set KEY=VALUE]... [--resume]
+python scripts/train.py [--robot R] [--config FILE|PRESET] [--out DIR] [--set KEY=VALUE]... [--resume]
 """
 
 import sys

@@ -14,20 +14,14 @@ Layers, imported lazily (``nnosc --help`` loads none of them): ``robot`` (the Mu
 description), ``kinematics``, ``dynamics`` (eqs. 1-5), ``sim`` (the only module that steps
 MuJoCo), ``networks`` (eqs. 37-40), ``laws`` (eqs. 61, 71-78, 124-131), ``observer`` (eqs. 31-32,
 112-117), ``controllers`` (eqs. 17-22, 118-123, Lagrangian baseline), ``trajectory``, ``config``,
-``build``, ``checkpoint``, ``experiment`` (closed loop, warm-up, Table 1), ``identify``,
-``tune``, ``cli``.
+``build``, ``checkpoint``, ``experiment`` (closed loop, warm-up, Table 1), ``stability``
+(Proposition 4.1), ``tune`` (gain search with Optuna), ``cli``.
 """
 
 from __future__ import annotations
 
 import importlib
-from importlib import metadata as _metadata
 from typing import TYPE_CHECKING
-
-try:
-    __version__ = _metadata.version("torch-nnosc")
-except _metadata.PackageNotFoundError:  # a source tree that was never installed
-    __version__ = "0+unknown"
 
 # public name -> the module that defines it (imported on first access)
 _LAZY = {
@@ -81,12 +75,28 @@ _LAZY = {
     "closed_loop_run": "experiment",
     "run_table1": "experiment",
     "format_table1": "experiment",
+    "FilteredGains": "specs",
+    "LagrangianGains": "specs",
+    "proposition_4_1": "stability",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]
 
 
+def _version() -> str:
+    # read on first use: importlib.metadata costs ~30 ms, a third of `nnosc --help`
+    from importlib import metadata
+
+    try:
+        return metadata.version("torch-nnosc")
+    except metadata.PackageNotFoundError:  # a source tree that was never installed
+        return "0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":
+        globals()["__version__"] = value = _version()
+        return value
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'torch_nnosc' has no attribute {name!r}")
@@ -96,16 +106,16 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | {"__version__"})
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run time
-    from .build import build_controller, build_plant, build_trajectory  # noqa: F401
-    from .checkpoint import load_checkpoint, load_controller, save_checkpoint  # noqa: F401
-    from .config import ExperimentConfig, load_config  # noqa: F401
-    from .controllers import LagrangianController, NNFilteredController, NNObserverController, TaskSpaceController  # noqa: F401
-    from .dynamics import RigidBodyDynamics, TaskSpaceDynamics  # noqa: F401
-    from .errors import (  # noqa: F401
+    from .build import build_controller, build_plant, build_trajectory
+    from .checkpoint import load_checkpoint, load_controller, save_checkpoint
+    from .config import ExperimentConfig, load_config
+    from .controllers import LagrangianController, NNFilteredController, NNObserverController, TaskSpaceController
+    from .dynamics import RigidBodyDynamics, TaskSpaceDynamics
+    from .errors import (
         CheckpointError,
         ConfigError,
         DivergenceError,
@@ -119,12 +129,21 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
         TrajectoryError,
         TuneError,
     )
-    from .experiment import Experiment, closed_loop_run, format_table1, run_table1  # noqa: F401
-    from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle  # noqa: F401
-    from .networks import TermNetworks, ThreeLayerNetwork  # noqa: F401
-    from .observer import VelocityObserver  # noqa: F401
-    from .robot import RobotDescription, load_robot  # noqa: F401
-    from .sim import Plant  # noqa: F401
-    from .specs import FilterSpec, NetworkGains, NetworkSpec, NullSpaceGains, ObserverGains  # noqa: F401
-    from .targets import Pose, TaskTarget  # noqa: F401
-    from .trajectory import Circle, FigureEight, PointToPoint  # noqa: F401
+    from .experiment import Experiment, closed_loop_run, format_table1, run_table1
+    from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle
+    from .networks import TermNetworks, ThreeLayerNetwork
+    from .observer import VelocityObserver
+    from .robot import RobotDescription, load_robot
+    from .sim import Plant
+    from .specs import (
+        FilteredGains,
+        FilterSpec,
+        LagrangianGains,
+        NetworkGains,
+        NetworkSpec,
+        NullSpaceGains,
+        ObserverGains,
+    )
+    from .stability import proposition_4_1
+    from .targets import Pose, TaskTarget
+    from .trajectory import Circle, FigureEight, PointToPoint

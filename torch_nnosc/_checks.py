@@ -8,13 +8,14 @@ vector of them, or one per robot)" that the constructors and the config share.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 
 import torch
 
 from .errors import ConfigError, NonFiniteError, ShapeError
 
-__all__ = ["as_batch", "finite_number", "positive_int", "gain_tensor"]
+__all__ = ["as_batch", "finite_number", "positive_int", "gain_tensor", "check_gain", "check_memory"]
 
 
 def as_batch(
@@ -140,7 +141,7 @@ def gain_tensor(
         raise ConfigError(
             f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {t.flatten()[:6].tolist()}"
         )
-    return t.to(dtype=dtype, device=device).clone()
+    return t.to(dtype=dtype, device=device).contiguous().clone()  # contiguous: compiled kernels assume it
 
 
 def _plain(value):
@@ -149,3 +150,41 @@ def _plain(value):
     if isinstance(value, Sequence) and not isinstance(value, str):
         return [_plain(v) for v in value]
     return value
+
+
+def check_gain(value, name: str, *, allow_zero: bool = False) -> None:
+    """Refuse a gain that is not made of finite, positive (``allow_zero``: non-negative) numbers, whatever
+    its shape (the shape is checked against the robot and the batch where the gain is used)."""
+    try:
+        t = torch.as_tensor(value if torch.is_tensor(value) else _plain(value), dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise ConfigError(f"{name} must be a number or a list of numbers, got {_short(value)}") from None
+    if t.numel() == 0:
+        raise ConfigError(f"{name} must not be empty")
+    if not bool(torch.isfinite(t).all()):
+        raise ConfigError(f"{name} must be finite, got {t.flatten()[:6].tolist()}")
+    if not bool((t >= 0).all() if allow_zero else (t > 0).all()):
+        raise ConfigError(
+            f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {t.flatten()[:6].tolist()}"
+        )
+
+
+def _short(value, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
+
+
+def physical_memory() -> int | None:
+    """This machine's physical memory [bytes], or ``None`` where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(nbytes: int, what: str, *, error: type[Exception] = ConfigError) -> None:
+    """Refuse, before anything is allocated, what would need more than this machine's physical memory
+    (an absurd size would otherwise end in the OOM killer or a swap storm, not in an error)."""
+    have = physical_memory()
+    if have is not None and nbytes > have:
+        raise error(f"{what} needs about {nbytes / 2**30:.1f} GiB of memory, this machine has {have / 2**30:.1f} GiB")

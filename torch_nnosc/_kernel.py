@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import logging
 import os
+import platform
 import tempfile
 import warnings
 from importlib import resources
@@ -36,10 +38,26 @@ __all__ = ["Kernel"]
 log = logging.getLogger(__name__)
 
 
+def _cpu_flags() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith(("flags", "Features")):
+                    return hashlib.sha256(line.encode()).hexdigest()[:16]
+    except OSError:
+        pass
+    return platform.processor()
+
+
 @functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
     """A digest of the package's source: any change to the code invalidates every cached kernel."""
-    h = hashlib.sha256(f"{torch.__version__}|{__version__}".encode())
+    try:  # its FK and Jacobian are traced into the kernels
+        pk_version = importlib.metadata.version("pytorch-kinematics")
+    except importlib.metadata.PackageNotFoundError:
+        pk_version = "?"
+    # the compiled code is specific to the instruction set too: a cache shared between machines
+    h = hashlib.sha256(f"{torch.__version__}|{__version__}|{pk_version}|{platform.machine()}|{_cpu_flags()}".encode())
     root = Path(str(resources.files("torch_nnosc")))
     for path in sorted(root.glob("*.py")):
         h.update(path.name.encode())
@@ -88,7 +106,7 @@ class Kernel:
         digest = hashlib.sha256(f"{_source_digest()}|{self.key}|{sig}".encode()).hexdigest()[:24]
         return cache_dir() / "kernels" / f"{type(self.module).__name__}_{digest}.pt2"
 
-    def _build(self, sig: tuple, args: tuple):
+    def _build(self, sig: tuple, args: tuple, retry: bool = True):
         path = self._path(sig)
         try:
             if not path.is_file():
@@ -112,7 +130,13 @@ class Kernel:
                 finally:
                     Path(tmp).unlink(missing_ok=True)
             # the loader's flat entry point: the package's pytree wrapper costs more than the step
-            return torch._inductor.aoti_load_package(str(path)).loader.run
+            try:
+                return torch._inductor.aoti_load_package(str(path)).loader.run
+            except Exception:
+                if retry:  # a damaged or foreign cached package: drop it and compile once more
+                    path.unlink(missing_ok=True)
+                    return self._build(sig, args, retry=False)
+                raise
         except KeyboardInterrupt:
             raise
         except Exception as exc:  # any failure of export/compilation: the eager path computes the same

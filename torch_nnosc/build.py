@@ -7,6 +7,7 @@ import torch
 
 from .config import ExperimentConfig
 from .controllers import LagrangianController, NNFilteredController, NNObserverController, TaskSpaceController
+from .errors import TrajectoryError
 from .kinematics import Kinematics
 from .robot import RobotDescription, load_robot
 from .trajectory import Trajectory, ValidatedPath, make_trajectory, validate_trajectory
@@ -119,5 +120,12 @@ def build_trajectory(
     # the path repeats, so checking the ramp and two periods covers a pass of any length
     if t.shape != "point_to_point":
         horizon = min(horizon, t.ramp + 2 * t.period)
-    path = validate_trajectory(traj, kin, horizon, home, check_dt=t.check_dt)
+    try:
+        path = validate_trajectory(traj, kin, horizon, home, check_dt=t.check_dt)
+    except TrajectoryError as exc:  # name the keys that made the path
+        offset = ", ".join(f"{v:g}" for v in t.center_offset)
+        keys = f"size {t.size:g} m" if t.shape != "point_to_point" else f"displacement {t.displacement} m"
+        raise TrajectoryError(
+            f"{exc} (trajectory.shape {t.shape}, {keys}, center_offset [{offset}] m, robot {kin.robot.name})"
+        ) from None
     return traj, path

@@ -24,6 +24,8 @@ from __future__ import annotations
 import copy
 import datetime as _dt
 import os
+import pickle
+import re
 from pathlib import Path
 
 import torch
@@ -49,9 +51,13 @@ _REQUIRED = {
     "state_dict": dict,
     "pass_index": int,
 }
+_OPTIONAL = {"robot": str, "passes": int, "metrics": list, "plant_rng": dict}
 # learned or run-time state; every other buffer (gains, bounds, model parameters) follows the config
 _WEIGHT_KEYS = ("networks.",)
-_RUN_STATE_KEYS = ("observer.z", "observer.q_hat", "observer.initialized", "velocity_filter.", "posture_filter.")
+_RUN_STATE_KEYS = tuple(
+    ["observer.z", "observer.q_hat", "observer.initialized"]
+    + [f"{f}.{k}" for f in ("velocity_filter", "posture_filter") for k in ("q_prev", "stages", "initialized")]
+)  # exact names: a filter's alpha is a gain and follows the config
 
 
 def save_checkpoint(
@@ -90,12 +96,20 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             of the wrong type, or non-finite tensors.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint not found: {path} is a folder")
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's message explains how to load the file anyway (executing whatever it holds): never pass it on
+        raise CheckpointError(
+            f"{path}: truncated or corrupt checkpoint, or one that holds Python objects other than plain data "
+            "(refused: a checkpoint is loaded with weights_only=True, nothing in it is executed)"
+        ) from None
     except Exception as exc:  # torch raises several types for damaged archives
-        detail = str(exc).splitlines()[0][:200] if str(exc) else "no detail"
+        detail = _plain_text(str(exc).splitlines()[0].split(". ")[0] if str(exc) else "no detail")
         raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({type(exc).__name__}: {detail})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a torch_nnosc checkpoint")
@@ -116,7 +130,20 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             raise CheckpointError(f"{path}: state {key!r} holds NaN or Inf")
     if ckpt["batch_size"] < 1 or ckpt["pass_index"] < 0:
         raise CheckpointError(f"{path}: invalid batch_size {ckpt['batch_size']} or pass_index {ckpt['pass_index']}")
+    for key, tp in _OPTIONAL.items():
+        value = ckpt.get(key)
+        if value is not None and (not isinstance(value, tp) or (tp is int and isinstance(value, bool))):
+            raise CheckpointError(f"{path}: {key!r} must be {tp.__name__}, found {type(value).__name__}")
+    if not all(isinstance(m, dict) for m in ckpt.get("metrics") or []):
+        raise CheckpointError(f"{path}: 'metrics' must be a list of per-pass dicts")
     return ckpt
+
+
+def _plain_text(text: str, limit: int = 200) -> str:
+    """A foreign message cut to one line of printable text (no terminal escape sequences)."""
+    text = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", text)
+    text = "".join(c if c.isprintable() else " " for c in text).strip()
+    return text[:limit] or "no detail"
 
 
 def load_weights_(
@@ -172,6 +199,11 @@ def load_controller(
 
     Returns:
         ``(controller, checkpoint_dict, config)``.
+
+    Raises:
+        CheckpointError: what :func:`load_checkpoint` refuses, a saved config that does not validate,
+            ``controller_type`` or ``robot`` fields that contradict it, state that does not fit it.
+        ConfigError: a bad override, or one that changes the controller type or the robot.
     """
     ckpt = load_checkpoint(path)
     if expected_type is not None and ckpt["controller_type"] != expected_type:
@@ -180,16 +212,36 @@ def load_controller(
         )
     source = f"{path} (saved config)"
     try:
-        cfg = config_from_dict(apply_overrides(copy.deepcopy(ckpt["config"]), overrides, source), source)
+        saved = config_from_dict(copy.deepcopy(ckpt["config"]), source)
     except ConfigError as exc:
-        if overrides:
-            raise
         raise CheckpointError(f"{path}: incompatible saved config: {exc}") from None
+    # the fields that say what the file holds must agree with the config it was saved with
+    if ckpt["controller_type"] != saved.controller.type:
+        raise CheckpointError(
+            f"{path}: controller_type {_plain_text(ckpt['controller_type'], 40)!r} contradicts its saved config "
+            f"(controller.type {saved.controller.type!r})"
+        )
+    cfg = (
+        config_from_dict(apply_overrides(copy.deepcopy(ckpt["config"]), overrides, source), source)
+        if overrides
+        else saved
+    )
     if compile is not None:
         cfg.controller.compile = bool(compile)
     if adapt is not None and cfg.controller.type != "lagrangian":
         cfg.controller.adapt = bool(adapt)
+    for key, now, before in (
+        ("controller.type", cfg.controller.type, saved.controller.type),
+        ("robot.model", cfg.robot.model, saved.robot.model),
+    ):
+        if now != before:  # an override: the weights fit only what they were learned for
+            raise ConfigError(f"{source}: {key}: {path} holds weights for {before!r}, they cannot be loaded as {now!r}")
     controller = build_controller(cfg, batch_size=int(ckpt["batch_size"]))
+    if ckpt.get("robot") is not None and ckpt["robot"] != controller.robot.name:
+        raise CheckpointError(
+            f"{path}: robot {_plain_text(ckpt['robot'], 40)!r} contradicts its saved config "
+            f"(robot.model {cfg.robot.model!r} is {controller.robot.name!r})"
+        )
     load_weights_(controller, ckpt, str(path), run_state=continue_run)
     if not continue_run:
         controller.reset()

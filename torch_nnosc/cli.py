@@ -1,9 +1,11 @@
-"""The ``nnosc`` command: warm-up training, evaluation from a checkpoint, and Table 1.
+"""The ``nnosc`` command: warm-up training, evaluation from a checkpoint, Table 1 and a gain search.
 
     nnosc train   [--robot R] [--config FILE|PRESET] [--out DIR] [--set KEY=VALUE]... [--resume]
     nnosc eval    --checkpoint PATH [--robot R] [--out DIR] [--set KEY=VALUE]... [--no-adapt] [--json PATH]
     nnosc compare [--robot R] [--passes N] [--seconds S] [--json PATH] [--shape ...] [--size M]
                   [--period S] [--offset X Y Z] [--payload KG] [--payload-at S] [--set KEY=VALUE]...
+    nnosc tune    [--robot R] [--config FILE|PRESET] [--trials N] [--batch B] [--storage URL|FILE]
+                  [--study NAME] [--out DIR] [--params NAME...] [--range NAME=LOW:HIGH]... [--set KEY=VALUE]...
 
 Exit status: 0 on success, 1 when a run diverged, 2 for bad input (config, checkpoint, model
 file, trajectory, an output that cannot be written: one line on stderr, no traceback), 130 when
@@ -16,12 +18,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 from .choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
-from .errors import ConfigError, NNOSCError
+from .errors import CheckpointError, ConfigError, NNOSCError
 
 __all__ = ["main"]
 
@@ -89,11 +94,14 @@ def _compile_note(cfg) -> None:
 
 
 def _metrics_line(i, m) -> str:
+    after = m.max_pos_mm_after_first_period
+    after = f"{after:7.2f}" if after == after else "n/a: the pass is shorter than a trajectory period"
     line = (
-        f"pass {i + 1}: max |e_pos| {m.max_pos_mm:7.2f} mm (after 1st period "
-        f"{m.max_pos_mm_after_first_period:7.2f}), max |e_ori| {m.max_ori_deg:6.3f} deg, "
-        f"rms {m.rms_pos_mm:6.2f} mm, saturated {100 * m.saturation_fraction:5.2f} %, {m.status}"
+        f"pass {i + 1}: max |e_pos| {m.max_pos_mm:7.2f} mm (after 1st period {after}), "
+        f"max |e_ori| {m.max_ori_deg:6.3f} deg, rms {m.rms_pos_mm:6.2f} mm, "
+        f"saturated {100 * m.saturation_fraction:5.2f} %, {m.status}"
     )
+    line += "".join(f"; WARNING: {w}" for w in getattr(m, "warnings", []))
     if m.payload:
         rec = m.payload.get("recovery_s")
         line += f", payload recovery {'none' if rec is None else f'{rec:.2f} s'}"
@@ -129,12 +137,21 @@ def cmd_train(args) -> int:
                 out / "last.pt",
                 args.config,
             )
+        if not (out / "last.pt").exists():
+            raise ConfigError(
+                f"--resume: no checkpoint {out / 'last.pt'} to resume (no pass has finished in {out} yet: "
+                "start the run again without --resume)"
+            )
         controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
         if args.robot is not None and args.robot != ckpt.get("robot", cfg.robot.model):
             raise ConfigError(f"--robot {args.robot}: {out / 'last.pt'} was trained on {ckpt.get('robot')}")
         start = int(ckpt["pass_index"]) + 1
-        history = list(ckpt.get("metrics", []))
-        log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", start, cfg.warmup.passes)
+        if start >= cfg.warmup.passes:
+            raise ConfigError(
+                f"warmup.passes: {out / 'last.pt'} has done {start} of warmup.passes = {cfg.warmup.passes}: "
+                f"nothing to resume (--set warmup.passes=N with N > {start} adds passes)"
+            )
+        history = list(ckpt.get("metrics") or [])
         rng = ckpt.get("plant_rng")
     else:
         cfg = load_config(args.config, args.set, robot=args.robot)
@@ -142,10 +159,17 @@ def cmd_train(args) -> int:
         if (out / "last.pt").exists():
             raise ConfigError(f"{out / 'last.pt'} exists: use --resume to continue it or --out for a new folder")
         controller, start, history, rng = None, 0, [], None
+        if cfg.warmup.passes < 1:
+            raise ConfigError(f"warmup.passes: {cfg.warmup.passes}: nothing to train (at least 1)")
     ensure_dir(out)
     exp = Experiment(cfg, controller)
     if rng is not None:
-        exp.plant.set_rng_state(rng)
+        try:
+            exp.plant.set_rng_state(rng)
+        except ConfigError as exc:
+            raise CheckpointError(f"{out / 'last.pt'}: plant_rng: {exc}") from None
+    if start:
+        log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", start, cfg.warmup.passes)
     _stability_note(exp)
     logger = (
         TensorBoardLogger(out / "tb", purge_step=start * exp.steps_per_pass if start else None)
@@ -184,6 +208,7 @@ def cmd_train(args) -> int:
         save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
 
     try:
+        _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
         records = exp.warmup(start_pass=start, logger=logger, on_pass=on_pass, progress_factory=bar.factory(cfg.name))
     except KeyboardInterrupt:
         bar.close()
@@ -241,6 +266,7 @@ def cmd_eval(args) -> int:
     )
     _compile_note(cfg)
     try:
+        _graceful_interrupts(args)
         rec = exp.run(logger=logger, progress=bar.factory(cfg.name)(0, 0))
         m = rec.metrics
         logger.hparams(
@@ -260,12 +286,15 @@ def cmd_eval(args) -> int:
                 "rms_pos_mm": m.rms_pos_mm,
                 "status": m.status,
                 "payload": m.payload,
+                "measured": {"warnings": m.warnings, "saturation_fraction": m.saturation_fraction},
             }
         }
     }
     print(format_table1(table))
     if m.status != "ok":
         log.error("run %s: %s", m.status, m.message)
+    for warning in m.warnings:
+        log.warning("WARNING: %s", warning)
     if m.model_error:
         e = m.model_error
         log.info(
@@ -341,6 +370,69 @@ def cmd_compare(args) -> int:
     return EXIT_OK if all(r["status"] == "ok" for r in result["controllers"].values()) else EXIT_DIVERGED
 
 
+# --- tune ---------------------------------------------------------------------------------------
+_TUNE_WARMUP = (("warmup.passes", 2), ("warmup.seconds", 10.0))  # each candidate's evaluation, unless --set
+
+
+def cmd_tune(args) -> int:
+    from .config import load_config
+    from .tune import TuneSettings, parse_range, tune
+
+    cfg = load_config(args.config, args.set, robot=args.robot)
+    given = {item.split("=", 1)[0].strip() for item in args.set or []}
+    passes, seconds = (None if key in given else default for key, default in _TUNE_WARMUP)
+    ranges = dict(parse_range(item) for item in args.range or [])
+    settings = TuneSettings(
+        trials=args.trials,
+        batch=args.batch,
+        passes=passes,
+        seconds=seconds,
+        seed=args.seed,
+        params=args.params,
+        ranges=ranges,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"tune_{cfg.name}"
+    _compile_note(cfg)
+    from . import experiment  # noqa: F401 - the imports done, a Ctrl-C from here on is handled by tune()
+    from .tune import _optuna
+
+    _optuna()
+    _graceful_interrupts(args)
+    try:
+        result = tune(
+            cfg,
+            settings,
+            out,
+            storage=args.storage,
+            study_name=args.study,
+            progress=cfg.logging.progress and not args.quiet,
+            report=log.info,
+        )
+    except KeyboardInterrupt:
+        log.error(
+            "interrupted: the running batch is lost (its trials are marked failed), the finished trials stay in "
+            "the study; rerun the same command to continue"
+        )
+        return EXIT_INTERRUPTED
+    if result.best_number is None:
+        log.error("no trial has completed yet in study %r (%s)", result.study_name, result.storage)
+        return EXIT_DIVERGED
+    log.info(
+        "done in %.0f s wall: %d trials added (%d ok, %d failed, %d rejected before simulation); "
+        "best trial %d: %.3f mm; %s",
+        result.wall_seconds,
+        result.trials_added,
+        result.completed,
+        result.failed,
+        result.rejected,
+        result.best_number,
+        result.best_value,
+        ", ".join(f"{k} = {v:.4g}" for k, v in result.best_params.items()),
+    )
+    log.info("wrote %s in %s; rerun the same command to add trials", ", ".join(p.name for p in result.files), out)
+    return EXIT_OK if result.completed else EXIT_DIVERGED
+
+
 def _non_negative_float(text: str) -> float:
     import math
 
@@ -350,6 +442,25 @@ def _non_negative_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not math.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return value
 
 
@@ -414,12 +525,12 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", parents=[common], help="Table 1: all three controllers beside the paper")
     c.add_argument("--passes", type=_positive_int, help="warm-up passes (default 5)")
-    c.add_argument("--seconds", type=float, help="length of each pass and of the measured run (default 60)")
+    c.add_argument("--seconds", type=_positive_float, help="length of each pass and of the measured run (default 60)")
     c.add_argument("--json", help="write the results to this JSON file")
     c.add_argument("--shape", choices=options(TrajectoryShape), help="trajectory shape")
-    c.add_argument("--size", type=float, help="circle radius / figure-eight size [m]")
-    c.add_argument("--period", type=float, help="trajectory period [s]")
-    c.add_argument("--offset", type=float, nargs=3, metavar=("X", "Y", "Z"), help="start/centre offset [m]")
+    c.add_argument("--size", type=_positive_float, help="circle radius / figure-eight size [m]")
+    c.add_argument("--period", type=_positive_float, help="trajectory period [s]")
+    c.add_argument("--offset", type=_finite_float, nargs=3, metavar=("X", "Y", "Z"), help="start/centre offset [m]")
     c.add_argument(
         "--payload", type=_non_negative_float, metavar="KG", help="payload at the tool, unknown to the controllers"
     )
@@ -433,6 +544,43 @@ def _parser() -> argparse.ArgumentParser:
         "--controllers", nargs="+", choices=options(ControllerType), help="subset of controllers (default: all three)"
     )
     c.set_defaults(func=cmd_compare)
+
+    u = sub.add_parser(
+        "tune",
+        parents=[common],
+        help="search the gains with Optuna, B candidates simulated as one batch",
+        description="Search the controller's gains with Optuna: each batch of B candidates runs as one batch of "
+        "B robots (warm-up passes, then the measured run; default 2 passes of 10 s, change with --set "
+        "warmup.passes=N --set warmup.seconds=S); a candidate that violates the forward-Euler stability "
+        "products is never simulated. The study persists in --storage: rerun the same command to add trials.",
+    )
+    u.add_argument(
+        "--config",
+        help=f"base config: YAML file or preset name ({', '.join(options(ControllerType))}); "
+        "default: the robot's nn_observer preset",
+    )
+    u.add_argument("--trials", type=_positive_int, default=32, help="trials to add (simulated candidates; default 32)")
+    u.add_argument("--batch", type=_positive_int, default=8, help="candidates simulated together (default 8)")
+    u.add_argument(
+        "--storage",
+        metavar="URL|FILE",
+        help="Optuna storage: an SQLAlchemy URL (sqlite:///study.db, postgresql://...) or a journal file path "
+        "(default: sqlite:///DIR/study.db)",
+    )
+    u.add_argument("--study", metavar="NAME", help="study name (default: the config's name)")
+    u.add_argument("--out", metavar="DIR", help="output folder (default runs/tune_<name>)")
+    u.add_argument(
+        "--params", nargs="+", metavar="NAME", help="search only these parameters (default: all of the controller's)"
+    )
+    u.add_argument(
+        "--range",
+        action="append",
+        metavar="NAME=LOW:HIGH",
+        default=[],
+        help="change a parameter's search range; repeatable",
+    )
+    u.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    u.set_defaults(func=cmd_tune)
     return p
 
 
@@ -445,13 +593,64 @@ def _configure_logging(verbose: bool) -> None:
     root.propagate = False
 
 
+_STARTUP_COMMANDS = ("train", "eval", "compare", "tune")
+
+
+class _Interrupts:
+    """Ctrl-C during start-up (imports, the model and kernel compilation, the trajectory check) ends the
+    command at once with one line and exit 130: a KeyboardInterrupt raised inside an import or a C++
+    callback leaves half-imported modules behind (later errors and tracebacks) or aborts the process, and
+    nothing has been written yet. A command switches to ordinary KeyboardInterrupts
+    (:func:`_graceful_interrupts`) where it has something to clean up: the training loop, the runs.
+    Only in the main thread, and only where SIGINT has Python's default handler (not when ignored)."""
+
+    def __init__(self, prog: str):
+        self.line = f"{prog}: interrupted\n".encode()
+        self.previous = None
+
+    def __enter__(self):
+        main_thread = threading.current_thread() is threading.main_thread()
+        if main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self.previous = signal.signal(signal.SIGINT, self._exit_now)
+        return self
+
+    def _exit_now(self, signum, frame):
+        try:
+            sys.stderr.flush()
+            os.write(2, self.line)
+        finally:
+            os._exit(EXIT_INTERRUPTED)
+
+    def graceful(self) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            self.previous = None
+
+
+def _graceful_interrupts(args) -> None:
+    interrupts = getattr(args, "interrupts", None)
+    if interrupts is not None:
+        interrupts.graceful()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = _parser().parse_args(argv)
+    # the command renders nothing with MuJoCo: no OpenGL probe (GLFW's starts a Python child process,
+    # which a Ctrl-C at start-up would make print its own traceback)
+    os.environ.setdefault("MUJOCO_GL", "disable")
+    with _Interrupts("nnosc"):
+        args = _parser().parse_args(argv)
     args.argv = argv
     _configure_logging(args.verbose)
     try:
-        return args.func(args)
+        if args.command not in _STARTUP_COMMANDS:
+            return args.func(args)
+        with _Interrupts(f"nnosc {args.command}") as args.interrupts:
+            return args.func(args)
     except NNOSCError as exc:
         print(f"nnosc {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -4,7 +4,10 @@ Every key is declared below with its type and default; the defaults are the PUMA
 controller's experiment (``configs/puma560/nn_observer.yaml`` lists them all). Loading refuses an
 unknown key, a value of the wrong type, a non-finite number (``.inf``, ``.nan``), a non-positive
 gain, a duplicate key and YAML aliases with a :class:`ConfigError` that names the dotted key and
-the file, and checks the forward-Euler stability products (:func:`torch_nnosc.specs.stability_products`).
+the file, refuses sizes no run could hold (a run that would need more than this machine's memory,
+:func:`run_memory_bytes`; more than 10,000 physics steps per control period) before anything is
+allocated, and checks the forward-Euler stability products (:func:`torch_nnosc.specs.stability_products`).
+Numbers are read as YAML 1.2 reads them: ``1e-5`` is a float (YAML 1.1 would read text).
 
 The ``controller`` section is a tagged union: its ``type`` (``nn_observer``, ``nn_filtered``,
 ``lagrangian``) decides which keys it holds, and a key of another controller is an error that
@@ -23,6 +26,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -33,7 +37,7 @@ from typing import Any, Literal, Union
 import torch
 import yaml
 
-from ._checks import gain_tensor
+from ._checks import check_memory, gain_tensor
 from .choices import (
     BoundMode,
     ControllerType,
@@ -47,6 +51,7 @@ from .choices import (
 )
 from .errors import ConfigError, StabilityError
 from .specs import (
+    MAX_HIDDEN,
     FilteredGains,
     FilterSpec,
     LagrangianGains,
@@ -81,6 +86,7 @@ __all__ = [
     "PRESETS",
     "read_yaml",
     "resolve_gain",
+    "run_memory_bytes",
 ]
 
 PRESETS: tuple[str, ...] = options(ControllerType)
@@ -387,6 +393,10 @@ def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
             raise ConfigError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
     if value.value is None or value.spread is None:
         raise ConfigError(f"{name}: a per-robot gain needs per_robot, or value and spread")
+    if not value.spread >= 0:
+        raise ConfigError(f"{name}.spread: must be >= 0, got {value.spread!r}")
+    if isinstance(value.seed, bool) or not isinstance(value.seed, int) or value.seed < 0:
+        raise ConfigError(f"{name}.seed: must be a non-negative integer, got {_short(value.seed)}")
     base = gain_tensor(value.value, name, batch, width)
     spread = math.log1p(value.spread)
     gen = torch.Generator().manual_seed(value.seed)
@@ -402,6 +412,12 @@ def _looks_numeric(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def _text_hint(value: Any) -> str:
+    if isinstance(value, str) and _looks_numeric(value):
+        return " (read as text: write a plain number without quotes; YAML's non-finite .inf and .nan are refused)"
+    return ""
 
 
 def _fail(source: str, key: str, msg: str) -> ConfigError:
@@ -433,7 +449,7 @@ def _convert(value: Any, tp, key: str, source: str, default: Any = None):
                 return _convert(value, arg, key, source, default)
         names = {float: "a number", int: "an integer", str: "a string"}
         wanted = " or ".join(names.get(a, "a list" if typing.get_origin(a) is list else "a mapping") for a in kinds)
-        raise _fail(source, key, f"expected {wanted}, got {type(value).__name__} {_short(value)}")
+        raise _fail(source, key, f"expected {wanted}, got {type(value).__name__} {_short(value)}{_text_hint(value)}")
     if origin is list:
         (item,) = typing.get_args(tp)
         if not isinstance(value, list):
@@ -454,10 +470,7 @@ def _convert(value: Any, tp, key: str, source: str, default: Any = None):
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            hint = ""
-            if isinstance(value, str) and _looks_numeric(value):
-                hint = " (YAML 1.1 reads 1.0e6 as text: write 1.0e+6)"
-            raise _fail(source, key, f"expected a number, got {_short(value)}{hint}")
+            raise _fail(source, key, f"expected a number, got {_short(value)}{_text_hint(value)}")
         if not math.isfinite(value):
             raise _fail(source, key, f"must be finite, got {value!r}")
         return float(value)
@@ -530,7 +543,8 @@ def preset_path(name: str, robot: str = "puma560") -> Path:
 
 # --- strict YAML -------------------------------------------------------------------------------
 class _StrictLoader(yaml.SafeLoader):
-    """Safe YAML without aliases (no billion-laughs expansion) and without duplicate keys."""
+    """Safe YAML without aliases (no billion-laughs expansion) and without duplicate keys, reading
+    numbers as YAML 1.2 does: ``1e-5`` and ``1e6`` are floats (YAML 1.1 reads them as text)."""
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
@@ -548,6 +562,13 @@ class _StrictLoader(yaml.SafeLoader):
                 raise yaml.constructor.ConstructorError(None, None, f"duplicate key {_short(key)}", key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep)
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
 
 
 def _yaml_error(exc: yaml.YAMLError) -> str:
@@ -673,9 +694,27 @@ def _at_least(source, key, value, minimum, maximum=None):
         raise _fail(source, key, f"must be >= {minimum}{upper}, got {value}")
 
 
-_MAX_HIDDEN = 4096
+_MAX_HIDDEN = MAX_HIDDEN
 _MAX_BATCH = 1 << 20
 _MAX_WEIGHT_BYTES = 8 << 30
+_MAX_SUBSTEPS = 10_000  # physics steps per control period
+# what a run holds in memory, measured on the PUMA 560 (rounded up): per robot the MuJoCo data and the
+# controller's state (~250 KiB), per control step the trajectory's targets (~3 KiB), per robot and step
+# the recorded errors and tool positions, per robot and recorded step the torques and weight norms
+_BYTES_PER_ROBOT = 320 << 10
+_BYTES_PER_STEP = 4 << 10
+_BYTES_PER_ROBOT_STEP = 48
+_BYTES_PER_ROBOT_RECORD = 160
+
+
+def run_memory_bytes(cfg: ExperimentConfig) -> int:
+    """About how many bytes one run of ``cfg`` (a pass or the measured run) needs, weights included."""
+    n, r, lg = cfg.networks, cfg.run, cfg.logging
+    steps = int(cfg.warmup.seconds / cfg.plant.control_period) + 1
+    weights = n.hidden * 8 * (4 * 13 + 2 * 12 + 2 * 36 + 2 * 6 + 12) if cfg.controller.type != "lagrangian" else 0
+    per_robot = _BYTES_PER_ROBOT + 2 * weights + steps * _BYTES_PER_ROBOT_STEP
+    per_robot += (steps // lg.stride + 1) * _BYTES_PER_ROBOT_RECORD
+    return r.batch_size * per_robot + steps * _BYTES_PER_STEP
 
 
 def _validate(cfg: ExperimentConfig, source: str) -> None:
@@ -723,6 +762,13 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     _positive(source, "plant.control_period", p.control_period)
     if p.timestep is not None:
         _positive(source, "plant.timestep", p.timestep)
+        if p.control_period / p.timestep > _MAX_SUBSTEPS:
+            raise _fail(
+                source,
+                "plant.timestep",
+                f"{p.timestep:g} s is {p.control_period / p.timestep:.3g} physics steps per control period "
+                f"(plant.control_period {p.control_period:g} s); at most {_MAX_SUBSTEPS}",
+            )
     for key in ("friction_smoothing", "noise_std", "payload_mass", "payload_at"):
         _positive(source, f"plant.{key}", getattr(p, key), allow_zero=True)
     _at_least(source, "plant.seed", p.seed, 0)
@@ -757,6 +803,14 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
             "networks.hidden",
             f"{n.hidden} hidden nodes for {r.batch_size} robots need about {weight_bytes / 2**30:.0f} GiB of weights",
         )
+    try:
+        check_memory(
+            run_memory_bytes(cfg),
+            f"a run of {r.batch_size} robots with {n.hidden} hidden nodes over {w.seconds:g} s at "
+            f"{p.control_period:g} s per step",
+        )
+    except ConfigError as exc:
+        raise _fail(source, "run.batch_size, networks.hidden, warmup.seconds", str(exc)) from None
     try:
         products = stability_products(
             p.control_period,

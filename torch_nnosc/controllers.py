@@ -415,16 +415,20 @@ class TaskSpaceController(nn.Module):
                 raise ShapeError(f"{name}: expected batch {B} (or 1), got {x.shape[0]}")
             return x if x.is_contiguous() else x.contiguous()
 
-        return TaskTarget(
+        parts = [
             fit(target.p, "target.p", 3),
             fit(target.R, "target.R", (3, 3)),
             fit(target.xd_dot, "target.xd_dot", 6),
             fit(target.xd_ddot, "target.xd_ddot", 6),
-        )
+        ]
+        if len({x.shape[0] for x in parts}) > 1:  # one batch for all four: the kernel is chosen by it
+            parts = [x.expand(B, *x.shape[1:]).contiguous() for x in parts]
+        return TaskTarget(*parts)
 
     def _target_ok(self, t: TaskTarget) -> bool:
-        """Fast path: four contiguous tensors of the right dtype, device and shape (batch 1 or B)."""
+        """Fast path: four contiguous tensors of the right dtype, device and shape, one batch (1 or B)."""
         dtype, device, B = self.dtype, self.device, self.batch_size
+        batch = t.p.shape[0] if isinstance(t.p, torch.Tensor) and t.p.ndim else -1
         for x, tail in ((t.p, (3,)), (t.R, (3, 3)), (t.xd_dot, (6,)), (t.xd_ddot, (6,))):
             if not (
                 isinstance(x, torch.Tensor)
@@ -432,6 +436,7 @@ class TaskSpaceController(nn.Module):
                 and x.device == device
                 and x.shape[1:] == tail
                 and x.shape[0] in (1, B)
+                and x.shape[0] == batch
                 and x.is_contiguous()
             ):
                 return False

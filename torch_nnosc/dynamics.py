@@ -31,7 +31,7 @@ from torch import nn
 from ._checks import as_batch
 from .friction import friction_torque
 from .kinematics import Kinematics, jacobian_dot_from_jacobian
-from .linalg import jacobian_inverse_tensor, raise_if_singular
+from .linalg import jacobian_inverse_tensor, raise_if_singular, spd_inverse
 from .robot import RobotDescription, load_robot
 
 __all__ = ["RigidBodyDynamics", "TaskSpaceDynamics", "TaskSpaceTerms"]
@@ -253,8 +253,8 @@ class TaskSpaceDynamics(nn.Module):
             Mx = J_inv.transpose(-1, -2) @ M @ J_inv
             J_bar = J_inv
         else:
-            M_inv_JT = torch.cholesky_solve(J.transpose(-1, -2), torch.linalg.cholesky(M))
-            Mx = torch.linalg.inv(J @ M_inv_JT)
+            M_inv_JT = spd_inverse(M) @ J.transpose(-1, -2)  # NaN, never an exception, where not PD
+            Mx = spd_inverse(J @ M_inv_JT)
             J_bar = M_inv_JT @ Mx
         return 0.5 * (Mx + Mx.transpose(-1, -2)), J_bar
 
@@ -264,7 +264,10 @@ class TaskSpaceDynamics(nn.Module):
         return self._inverses(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))[0]
 
     def coriolis(self, q, qd) -> torch.Tensor:
-        """``Bx(q, q̇) = [J̄ᵀ B − Mx J̇] J̄ (B, 6, 6)``, eq. (3) (``J̄ = J⁻¹`` for n = 6)."""
+        """``Bx(q, q̇) = [J̄ᵀ B − Mx J̇] J̄ (B, 6, 6)``, eq. (3) (``J̄ = J⁻¹`` for n = 6).
+
+        For n > 6 this is the task-space Coriolis matrix of the motion ``q̇ = J̄ ẋ`` without
+        self-motion; with null-space velocity use :meth:`terms` (its ``Bx_xd`` is exact)."""
         q = self.joint._vec(q, "q")
         qd = self.joint._vec(qd, "qd", q.shape[0])
         J = self.kinematics.jacobian(q)

@@ -20,6 +20,12 @@ is marked diverged at that time (its metrics stop there); the run stops when eve
 diverged or when the controller/plant raises (non-finite values, a singular Jacobian), and
 reports ``status = "diverged"`` with the time and the reason.
 
+Saturation: a run whose commanded torques exceed the limits on ``SATURATION_WARNING`` (10 %) of its
+steps or more stays ``status = "ok"`` (it did not diverge: it is finite and within its bound) but is
+not reported as plain ok: ``RunMetrics.warnings`` says so, and ``nnosc`` prints it with the pass. A
+controller that saturates that often is a bang-bang one (torque chatter between the limits), whatever
+its position error; the first pass from zero weights saturates on well under 1 % of its steps.
+
 Payload: when the plant picks up a payload at ``payload_at > 0``, the metrics give the error
 level before the step (max ‖e_pos‖ over the second before it), the peak after it, the recovery
 time (until ‖e_pos‖ is back within 2× the level for good) and the lasting error (max over the
@@ -74,6 +80,7 @@ LABELS = {
     "nn_observer": "NN with velocity observer",
 }
 _CHUNK = 512  # steps of true tool poses held before their errors are computed
+SATURATION_WARNING = 0.10  # share of saturated steps from which a run is reported with a warning
 
 
 @dataclass
@@ -94,10 +101,15 @@ class RunMetrics:
     max_torque_step: float = 0.0  # largest |τ[k] − τ[k−1]| of the commanded torques after the first period [N m]
     diverged_robots: int = 0  # robots of the batch that crossed the divergence bound
     per_robot_max_pos_mm: list = field(default_factory=list)  # (B,) max ‖e_pos‖ of each robot
+    per_robot_saturation_fraction: list = field(default_factory=list)  # (B,) saturation_fraction of each robot
+    per_robot_max_torque_step: list = field(default_factory=list)  # (B,) max_torque_step of each robot [N m]
+    per_robot_torque_step_ratio: list = field(default_factory=list)  # (B,) max over joints of |Δτ_j| / τ_max,j
+    per_robot_diverged: list = field(default_factory=list)  # (B,) whether each robot crossed the bound or failed
     null_space_max_rad: float = math.nan  # redundant arm: max |(I − J⁺J)(q − q_home)| of any joint [rad]
     payload: dict = field(default_factory=dict)  # level_mm, peak_mm, recovery_s, lasting_mm (payload_at > 0)
     weight_norms: dict = field(default_factory=dict)  # final ‖Ŵ_p‖, ‖V̂_p‖
     model_error: dict = field(default_factory=dict)  # g_rel_mean/max, M_rel_mean/max, g_plus_tau_rel_mean
+    warnings: list = field(default_factory=list)  # what makes an "ok" run suspect (saturation), one line each
     wall_seconds: float = 0.0
 
     def to_dict(self) -> dict:
@@ -183,7 +195,7 @@ def closed_loop_run(
     k_model = (n + model_stride - 1) // model_stride if model is not None else 0
     model_t = np.arange(k_model) * (model_stride or 1) * dt
     g_rel, M_rel, gt_rel = (np.full((k_model, B), np.nan) for _ in range(3))
-    stats = {"sat_rows": np.zeros(B), "max_step": np.zeros(B), "null_dev": 0.0}
+    stats = {"sat_rows": np.zeros(B), "max_step": np.zeros(B), "step_ratio": np.zeros(B), "null_dev": 0.0}
     limit = plant.torque_limit
     first_period = int(round(trajectory.period / dt))
     diverged_at = np.full(B, n)  # step at which each robot crossed the bound (n: never)
@@ -208,15 +220,18 @@ def closed_loop_run(
             ).numpy()
         if c <= 0:
             return
+        live = (start + np.arange(c))[:, None] < diverged_at[None, :]  # (c, B): a diverged robot stops counting
         taus = tau_chunk[1 : c + 1]
-        stats["sat_rows"] += (np.abs(taus) > limit).any(axis=2).sum(axis=0)
-        steps = np.abs(np.diff(tau_chunk[: c + 1], axis=0)).max(axis=2)  # (c, B): |τ[k] − τ[k−1]|
+        stats["sat_rows"] += ((np.abs(taus) > limit).any(axis=2) & live).sum(axis=0)
+        jumps = np.abs(np.diff(tau_chunk[: c + 1], axis=0)) * live[:, :, None]  # (c, B, n): |τ[k] − τ[k−1]|
         first = max(first_period - start, 0)
         if first < c:
-            np.maximum(stats["max_step"], steps[first:].max(axis=0), out=stats["max_step"])
+            np.maximum(stats["max_step"], jumps[first:].max(axis=(0, 2)), out=stats["max_step"])
+            ratio = (jumps[first:] / limit).max(axis=(0, 2))
+            np.maximum(stats["step_ratio"], ratio, out=stats["step_ratio"])
         tau_chunk[0] = tau_chunk[c]
-        if q_chunk is not None:  # the posture error's null-space part, (I − J⁺J)(q − q_home)
-            qs = torch.from_numpy(q_chunk[:c].reshape(-1, n_dof))
+        if q_chunk is not None and live.any():  # the posture error's null-space part, (I − J⁺J)(q − q_home)
+            qs = torch.from_numpy(q_chunk[:c][live])
             J = null_kin.jacobian(qs)
             J_inv, _ = jacobian_inverse_tensor(J)
             dq = (qs - torch.from_numpy(q_home)).unsqueeze(-1)
@@ -330,6 +345,17 @@ def closed_loop_run(
     metrics.diverged_robots = int((diverged_at < n).sum())
     metrics.saturation_fraction = float(stats["sat_rows"].max() / max(done, 1))
     metrics.max_torque_step = float(stats["max_step"].max())
+    metrics.per_robot_saturation_fraction = (stats["sat_rows"] / max(done, 1)).tolist()
+    metrics.per_robot_max_torque_step = stats["max_step"].tolist()
+    metrics.per_robot_torque_step_ratio = stats["step_ratio"].tolist()
+    metrics.per_robot_diverged = (diverged_at < n).tolist()
+    if done and metrics.saturation_fraction >= SATURATION_WARNING:
+        fractions = stats["sat_rows"] / done
+        robots = f" (robots {np.flatnonzero(fractions >= SATURATION_WARNING)[:8].tolist()})" if B > 1 else ""
+        metrics.warnings.append(
+            f"the commanded torque saturated on {100 * metrics.saturation_fraction:.1f} % of the steps{robots}: "
+            "bang-bang torque between the limits rather than tracking (see the gains)"
+        )
     if q_chunk is not None:
         metrics.null_space_max_rad = stats["null_dev"]
     payload_at = float(getattr(plant, "payload_at", 0.0))
@@ -388,7 +414,7 @@ def _payload_metrics(e_pos: np.ndarray, dt: float, payload_at: float, period: fl
     after = e_pos[k0:]
     with _quiet_nan():
         level = np.nanmax(before, axis=0)  # (B,)
-        over = after > 2.0 * level[None, :]
+        over = ~(after <= 2.0 * level[None, :])  # NaN (a robot that diverged) counts as over
         last_over = np.array(
             [np.flatnonzero(over[:, b]).max() + 1 if over[:, b].any() else 0 for b in range(over.shape[1])]
         )
@@ -505,6 +531,7 @@ def run_table1(
                     f"{_name}: pass {i + 1}/{_passes}: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
                     f"after first period {m.max_pos_mm_after_first_period:.2f} mm, "
                     f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}"
+                    + "".join(f"; WARNING: {w}" for w in m.warnings)
                 )
 
         records = exp.warmup(
@@ -536,6 +563,7 @@ def run_table1(
             report(
                 f"{name}: measured run: max {m.max_pos_mm:.2f} mm / {m.max_ori_deg:.3f} deg, "
                 f"saturated {100 * m.saturation_fraction:.2f} %, status {m.status}"
+                + "".join(f"; WARNING: {w}" for w in m.warnings)
             )
     out["wall_seconds"] = time.perf_counter() - wall0
     return out
@@ -557,6 +585,8 @@ def format_table1(result: dict) -> str:
         paper = PAPER_TABLE1.get(kind, {}) if r.get("robot", "puma560") == "puma560" else {}
         ref = f"{paper['max_pos_mm']:.2f} / {paper['max_ori_deg']:.2f}" if paper else "-"
         flag = "" if r["status"] == "ok" else " (diverged)"
+        if not flag and (r.get("measured") or {}).get("warnings"):
+            flag = f" (saturated {100 * r['measured']['saturation_fraction']:.0f} %)"
         row = (
             f"| {LABELS.get(kind, name)}{flag} | {r['max_pos_mm']:.2f} | {r['max_ori_deg']:.3f} | "
             f"{r['rms_pos_mm']:.2f} | {ref} |"

@@ -28,12 +28,13 @@ from zero by its norm, which must stay below the bound Z_M.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 from torch import nn
 
-from ._checks import as_batch, finite_number, positive_int
+from ._checks import as_batch, check_memory, finite_number, positive_int
 from .choices import InitMode, NetworkName, check_choice, options
 from .errors import ConfigError
 
@@ -124,6 +125,11 @@ class ThreeLayerNetwork(nn.Module):
         self.batch_size = positive_int(batch_size, "batch_size")
         self.out_shape = out_shape
         self.slope = finite_number(slope, "slope")
+        size = torch.empty((), dtype=dtype).element_size()
+        check_memory(
+            2 * batch_size * n_hidden * (n_inputs + math.prod(out_shape)) * size,
+            f"a network of {batch_size} x {n_hidden} hidden nodes",
+        )
         self.register_buffer("V", torch.zeros(batch_size, n_inputs, n_hidden, dtype=dtype, device=device))
         self.register_buffer("W", torch.zeros(batch_size, n_hidden, *out_shape, dtype=dtype, device=device))
         self.reset_weights(init, init_scale, seed)

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 from mujoco.batch import Batch
 
-from ._checks import as_batch, finite_number, positive_int
+from ._checks import as_batch, check_memory, finite_number, positive_int
 from ._io import cache_dir
 from .errors import ConfigError, NonFiniteError
 from .friction import friction_torque
@@ -55,6 +55,9 @@ __all__ = ["Plant", "GroundTruth", "friction_callback_available"]
 log = logging.getLogger(__name__)
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 _PAYLOAD_RADIUS = 0.03  # [m] the payload is a solid sphere: inertia 2/5 m r²
+_MAX_BATCH = 1 << 20
+_BYTES_PER_SIMULATION = 256 << 10  # resident memory of one MjData (~180 KiB on the PUMA 560), rounded up
+_MAX_SUBSTEPS = 10_000  # physics steps per control period
 
 
 class GroundTruth(NamedTuple):
@@ -251,7 +254,8 @@ class Plant:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
     ):
-        self.batch_size = positive_int(batch_size, "batch_size")
+        self.batch_size = positive_int(batch_size, "batch_size", maximum=_MAX_BATCH)
+        check_memory(self.batch_size * _BYTES_PER_SIMULATION, f"a plant of {self.batch_size} simulations")
         self.robot: RobotDescription = (
             robot if isinstance(robot, RobotDescription) else load_robot("puma560" if robot is None else robot)
         )
@@ -285,6 +289,11 @@ class Plant:
             raise ConfigError(
                 f"control_period {control_period!r} s must be a positive multiple of the "
                 f"physics timestep {self.model.opt.timestep} s (set plant.timestep)"
+            )
+        if round(n_sub) > _MAX_SUBSTEPS:
+            raise ConfigError(
+                f"control_period {control_period!r} s is {n_sub:.3g} physics steps of {self.model.opt.timestep} s, "
+                f"at most {_MAX_SUBSTEPS} (set plant.timestep)"
             )
         self.substeps = int(round(n_sub))
         self.control_period = float(control_period)
@@ -341,14 +350,15 @@ class Plant:
             )
             spec.add_numeric(name="nnosc_friction", data=data.tolist())
         if self.payload_mass > 0:
-            tool = spec.body(r.links[-1].name)
-            site = spec.site(r.ee_site)
-            # the payload sits at payload_offset in the tool (site) frame
+            # the payload sits at payload_offset in the tool (site) frame; the site's frame in its
+            # body comes from the compiled model (the spec may give euler/axisangle or an
+            # unnormalised quat, resolved only by the compiler)
+            plain = compile_model(spec, r.path)
+            sid = plain.site(r.ee_site).id
             R = np.zeros(9)
-            mujoco.mju_quat2Mat(R, np.asarray(site.quat, dtype=np.float64))
-            pos = np.asarray(site.pos, dtype=np.float64) + R.reshape(3, 3) @ payload_offset
-            if site.parent.name != tool.name:  # a site in a fixed child body: place it in that body
-                tool = site.parent
+            mujoco.mju_quat2Mat(R, plain.site_quat[sid])
+            pos = plain.site_pos[sid] + R.reshape(3, 3) @ payload_offset
+            tool = spec.body(plain.body(int(plain.site_bodyid[sid])).name)
             body = tool.add_body(name="nnosc_payload", pos=pos.tolist())
             body.ipos = [0.0, 0.0, 0.0]  # the mass at the body's origin (unset, MuJoCo would offset it again)
             body.mass = self.payload_mass

@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import torch
 
-from ._checks import finite_number, gain_tensor, positive_int
+from ._checks import check_gain, finite_number, gain_tensor, positive_int
 from .choices import BoundMode, FilterOrder, InitMode, StabilityPolicy, check_choice
 from .errors import ConfigError, StabilityError
 
@@ -39,6 +39,15 @@ __all__ = [
 
 GainValue = float | Sequence[float] | Sequence[Sequence[float]] | torch.Tensor
 ORIENTATION_TENTH = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
+MAX_HIDDEN = 4096  # N2: larger networks are refused before anything is allocated
+
+
+def _check_gains(spec, prefix: str, allow_zero: tuple[str, ...] = ()) -> None:
+    """Every gain field of a spec finite and positive (``allow_zero``: those that may be 0), at construction."""
+    for f in fields(spec):
+        value = getattr(spec, f.name)
+        if value is not None and not isinstance(value, (FilterSpec, Mapping)):
+            check_gain(value, f"{prefix}{f.name}", allow_zero=f.name in allow_zero)
 
 
 def _max(value) -> float:
@@ -92,7 +101,7 @@ class NetworkSpec:
     gains: Mapping[str, NetworkGains] = field(default_factory=_default_nets)
 
     def __post_init__(self):
-        positive_int(self.hidden, "networks.hidden")
+        positive_int(self.hidden, "networks.hidden", maximum=MAX_HIDDEN)
         for name in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale"):
             finite_number(getattr(self, name), f"networks.{name}")
         positive_int(self.seed, "networks.seed", minimum=0)
@@ -112,12 +121,18 @@ class ObserverGains:
     l_D: GainValue = 300.0
     xdot_max: GainValue = (1.0, 1.0, 1.0, 3.0, 3.0, 3.0)
 
+    def __post_init__(self):
+        _check_gains(self, "")
+
 
 @dataclass(frozen=True)
 class FilteredGains:
     """Λ of the filtered-velocity controller, eqs. (119)-(122) [1/s]."""
 
     lam: GainValue = (30.0, 30.0, 30.0, 10.0, 10.0, 10.0)
+
+    def __post_init__(self):
+        _check_gains(self, "")
 
 
 @dataclass(frozen=True)
@@ -126,6 +141,9 @@ class LagrangianGains:
 
     Kp: GainValue = (900.0, 900.0, 900.0, 100.0, 100.0, 100.0)
     Kv: GainValue = (60.0, 60.0, 60.0, 20.0, 20.0, 20.0)
+
+    def __post_init__(self):
+        _check_gains(self, "")
 
 
 @dataclass(frozen=True)
@@ -137,6 +155,7 @@ class FilterSpec:
 
     def __post_init__(self):
         check_choice(self.order, FilterOrder, "filter order", ConfigError)
+        check_gain(self.cutoff_hz, "filter cutoff_hz")
 
 
 @dataclass(frozen=True)
@@ -147,6 +166,9 @@ class NullSpaceGains:
     Kp: GainValue = 20.0
     Kv: GainValue = 4.0
     filter: FilterSpec = field(default_factory=lambda: FilterSpec(cutoff_hz=20.0, order=2))
+
+    def __post_init__(self):
+        _check_gains(self, "null_space.", allow_zero=("Kp", "Kv"))
 
 
 def resolve_network_gains(

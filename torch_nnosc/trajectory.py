@@ -208,7 +208,10 @@ def validate_trajectory(
     check_dt = finite_number(check_dt, "trajectory.check_dt", error=ConfigError)
     n_samples = int(math.floor(seconds / check_dt + 1e-9)) + 1
     if n_samples > 1_000_000:
-        raise ConfigError(f"trajectory check: {n_samples} samples (seconds / check_dt) is too many")
+        raise ConfigError(
+            f"trajectory.check_dt {check_dt:g} s: {n_samples} samples over {seconds:g} s to check is too many "
+            "(at most 1000000)"
+        )
     t = torch.arange(n_samples, dtype=torch.float64) * check_dt
     target = trajectory.sample(t)
     lo, hi = kinematics.q_lower.cpu(), kinematics.q_upper.cpu()

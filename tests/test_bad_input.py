@@ -1,0 +1,583 @@
+"""Bad input, one table row each: nothing silent, nothing leaked.
+
+The README's promise, checked row by row: every bad input of the command line gives exit status 2,
+exactly one line on stderr (``nnosc <command>: error: ...``) that names the offending key, argument
+or file, and no traceback, before any simulation starts; every bad input of the library raises a
+typed error (a subclass of :class:`torch_nnosc.errors.NNOSCError`) whose message names the
+problem, and a refused step changes no state.
+
+Command-line rows run in-process through :func:`torch_nnosc.cli.main` with tiny runs (no kernel
+compilation, 0.05 s passes), so a row that is accepted by mistake fails fast instead of training.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torch_nnosc import errors
+from torch_nnosc.cli import main
+
+FAST = [
+    "--quiet",
+    "--set",
+    "controller.compile=false",
+    "--set",
+    "warmup.seconds=0.05",
+    "--set",
+    "warmup.passes=1",
+    "--set",
+    "logging.tensorboard=false",
+]
+MAX_LINE = 600  # characters: an error line quotes values, never unbounded text
+
+
+def _run(argv: list[str]) -> tuple[int, str, str]:
+    """``nnosc ARGV`` in this process; the package logger (which main() configures) is restored after."""
+    import contextlib
+    import io
+
+    logger = logging.getLogger("torch_nnosc")
+    saved = logger.handlers[:], logger.level, logger.propagate
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in argv])
+            except SystemExit as exc:  # argparse usage errors
+                code = exc.code
+    finally:
+        logger.handlers[:], logger.level, logger.propagate = saved
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory) -> Path:
+    """A folder with one finished pass (last.pt, pass_01.pt): the checkpoint the rows damage."""
+    out = tmp_path_factory.mktemp("bad_input") / "good"
+    code, _, err = _run(["train", "--out", out, *FAST])
+    assert code == 0, err
+    return out
+
+
+# --- the command-line table -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Cli:
+    """``argv`` with ``{tmp}`` (a fresh folder), ``{good}`` (the trained folder), ``{yaml}`` (a file holding
+    ``yaml``), ``{ckpt}`` (a copy of the good checkpoint changed by ``ckpt``) and ``{file}`` (a plain file)."""
+
+    argv: tuple[str, ...]
+    needles: tuple[str, ...]
+    yaml: str | None = None
+    ckpt: Callable[[dict], object] | None = None
+    raw: Callable[[bytes], bytes] | None = None  # the checkpoint's bytes, changed
+    forbidden: tuple[str, ...] = ()
+
+
+def train(*sets: str, needles: tuple[str, ...], **kw) -> Cli:
+    """``nnosc train --out {tmp}/out`` with the tiny run and ``--set`` for each of ``sets``."""
+    argv = ["train", "--out", "{tmp}/out", *FAST]
+    for item in sets:
+        argv += ["--set", item]
+    return Cli(tuple(argv), needles, **kw)
+
+
+def yaml_file(text: str, needles: tuple[str, ...]) -> Cli:
+    return Cli(("train", "--config", "{yaml}", "--out", "{tmp}/out", *FAST), ("{yaml}", *needles), yaml=text)
+
+
+def evaluate(*, needles: tuple[str, ...], ckpt=None, raw=None, forbidden=()) -> Cli:
+    argv = ("eval", "--checkpoint", "{ckpt}", "--out", "{tmp}/ev", *FAST)
+    return Cli(argv, ("{ckpt}", *needles), ckpt=ckpt, raw=raw, forbidden=forbidden)
+
+
+def compare(*args: str, needles: tuple[str, ...]) -> Cli:
+    return Cli(("compare", "--controllers", "lagrangian", *args, *FAST), needles)
+
+
+class _Payload:  # a pickle that would run code if it were ever unpickled
+    def __reduce__(self):
+        return (print, ("code ran",))
+
+
+def _foreign(c):
+    c["evil"] = _Payload()
+
+
+def _no_tensors(c):
+    c["state_dict"] = {k: v.tolist() for k, v in c["state_dict"].items()}
+
+
+def _nan_weight(value):
+    def edit(c):
+        c["state_dict"]["networks.nets.g.W"].view(-1)[3] = value
+
+    return edit
+
+
+def _set(**fields):
+    return lambda c: c.update(fields)
+
+
+def _config(section, key, value):
+    return lambda c: c["config"][section].__setitem__(key, value)
+
+
+no_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+
+CLI_ROWS = {
+    # config: non-finite numbers, from --set and from a file
+    "set-inf-gain": train("controller.lambda_1=.inf", needles=("controller.lambda_1", "finite")),
+    "set-nan-gain": train("controller.l_D=.nan", needles=("controller.l_D", "finite")),
+    "set-nan-in-list": train("controller.xdot_max=[1, 1, .nan, 3, 3, 3]", needles=("controller.xdot_max[2]",)),
+    "set-inf-per-robot": train("controller.lambda_2={per_robot: [.inf]}", needles=("controller.lambda_2",)),
+    "yaml-inf-network-gain": yaml_file("networks:\n  g:\n    F: .inf\n", ("networks.g.F", "finite")),
+    "yaml-nan-noise": yaml_file("plant:\n  noise_std: .nan\n", ("plant.noise_std",)),
+    "set-inf-seconds": train("warmup.seconds=.inf", needles=("warmup.seconds", "finite")),
+    # config: negative seeds
+    "negative-network-seed": train("networks.seed=-1", needles=("networks.seed",)),
+    "negative-plant-seed": train("plant.seed=-3", needles=("plant.seed",)),
+    "negative-spread-seed": train(
+        "controller.l_D={value: 300, spread: 0.1, seed: -1}", needles=("controller.l_D.seed",)
+    ),
+    "negative-spread": train("controller.l_D={value: 300, spread: -2, seed: 0}", needles=("controller.l_D.spread",)),
+    # config: absurd sizes, refused before anything is allocated
+    "huge-hidden": train("networks.hidden=1000000000", needles=("networks.hidden", "4096")),
+    "huge-batch": train("run.batch_size=1000000000", needles=("run.batch_size",)),
+    "batch-beyond-memory": train(  # about 5 TiB: more than any machine
+        "run.batch_size=1048576",
+        "networks.hidden=1",
+        "warmup.seconds=100",
+        needles=("run.batch_size", "GiB of memory"),
+    ),
+    "run-beyond-memory": train("warmup.seconds=900000", needles=("warmup.seconds", "GiB of memory")),
+    "tiny-check-dt": train("trajectory.check_dt=1e-9", needles=("trajectory.check_dt",)),
+    "tiny-timestep": train("plant.timestep=1e-9", needles=("plant.timestep", "physics steps")),
+    # config: runs that cannot be measured or do nothing
+    "zero-passes": train("warmup.passes=0", needles=("warmup.passes", "nothing to train")),
+    "too-short-to-measure": train("warmup.seconds=0.0001", needles=("warmup.seconds", "too short")),
+    "negative-noise": train("plant.noise_std=-1e-3", needles=("plant.noise_std", "non-negative")),
+    "period-not-a-multiple": train("plant.control_period=0.00033", needles=("control_period", "plant.timestep")),
+    # config: the file itself
+    "empty-file": yaml_file("", ("empty",)),
+    "comments-only-file": yaml_file("# nothing here\n", ("top level must be a mapping",)),
+    "list-file": yaml_file("- 1\n- 2\n", ("top level must be a mapping",)),
+    "not-yaml": yaml_file("warmup: [1, 2\n", ("not valid YAML", "line")),
+    "duplicate-key": yaml_file("warmup:\n  passes: 2\n  passes: 3\n", ("duplicate key", "passes")),
+    "alias": yaml_file("a: &x 1\nwarmup:\n  passes: *x\n", ("aliases",)),
+    "missing-file": Cli(("train", "--config", "{tmp}/absent.yaml", "--out", "{tmp}/out", *FAST), ("absent.yaml",)),
+    # config: keys that do not exist or belong elsewhere
+    "other-controllers-key": train("controller.lam=20", needles=("controller.lam", "'nn_filtered'")),
+    "yaml-other-controllers-key": yaml_file(
+        "controller:\n  type: lagrangian\n  lambda_1: 3\n", ("controller.lambda_1", "'nn_observer'")
+    ),
+    "unknown-key": train("warmup.secnds=3", needles=("warmup.secnds",)),
+    "unknown-section": yaml_file("simulation:\n  fast: true\n", ("simulation",)),
+    "unknown-controller-type": train("controller.type=pid", needles=("controller.type", "pid")),
+    # config: wrong types
+    "text-for-int": train("warmup.passes=three", needles=("warmup.passes", "integer")),
+    "float-for-int": train("networks.hidden=10.5", needles=("networks.hidden", "integer")),
+    "int-for-bool": train("controller.adapt=3", needles=("controller.adapt", "true or false")),
+    "number-for-list": train("trajectory.center_offset=0.1", needles=("trajectory.center_offset", "list")),
+    "short-list": train("trajectory.center_offset=[0.1, 0]", needles=("trajectory.center_offset", "three")),
+    "quoted-number": train("trajectory.size='0.05'", needles=("trajectory.size", "text")),
+    "no-equals": Cli(("train", "--out", "{tmp}/out", *FAST, "--set", "warmup.passes"), ("KEY=VALUE",)),
+    "bad-value-syntax": train("controller.lambda_1=[1,", needles=("controller.lambda_1",)),
+    "name-with-slash": train("name=../escape", needles=("name",)),
+    "bad-dtype": train("run.dtype=float16", needles=("run.dtype",)),
+    "cuda-without-gpu": train("run.device=cuda", needles=("run.device", "CUDA")),
+    "unknown-device": train("run.device=tpu", needles=("run.device",)),
+    # command line: outputs checked before any work
+    "out-is-a-file": Cli(("train", "--out", "{file}", *FAST), ("{file}", "not a folder")),
+    "out-below-a-file": Cli(("train", "--out", "{file}/sub", *FAST), ("{file}",)),
+    "out-unwritable": Cli(("train", "--out", "/proc/nnosc-out", *FAST), ("/proc/nnosc-out",)),
+    "eval-json-is-a-folder": Cli(
+        ("eval", "--checkpoint", "{good}/last.pt", "--out", "{tmp}/ev", "--json", "{tmp}", *FAST),
+        ("--json", "is a folder"),
+    ),
+    "eval-json-below-a-file": Cli(
+        ("eval", "--checkpoint", "{good}/last.pt", "--out", "{tmp}/ev", "--json", "{file}/m.json", *FAST),
+        ("--json", "{file}"),
+    ),
+    "compare-json-is-a-folder": compare("--json", "{tmp}", needles=("--json", "is a folder")),
+    "eval-out-is-a-file": Cli(("eval", "--checkpoint", "{good}/last.pt", "--out", "{file}", *FAST), ("{file}",)),
+    # command line: resume
+    "resume-without-last-pt": Cli(("train", "--resume", "--out", "{tmp}", "--quiet"), ("--resume", "last.pt")),
+    "resume-without-out": Cli(("train", "--resume", "--quiet"), ("--resume needs --out",)),
+    "resume-nothing-left": Cli(
+        ("train", "--resume", "--out", "{good}", "--quiet"), ("warmup.passes", "nothing to resume")
+    ),
+    "resume-other-robot": Cli(("train", "--resume", "--out", "{good}", "--robot", "panda", "--quiet"), ("--robot",)),
+    "existing-run-without-resume": Cli(("train", "--out", "{good}", *FAST), ("last.pt", "--resume")),
+    # command line: robots
+    "unknown-robot": Cli(("train", "--robot", "kuka", "--out", "{tmp}/o", *FAST), ("kuka",)),
+    "missing-model-file": Cli(("train", "--robot", "{tmp}/arm.xml", "--out", "{tmp}/o", *FAST), ("arm.xml",)),
+    "model-file-not-mjcf": Cli(("train", "--robot", "{yaml}", "--out", "{tmp}/o", *FAST), ("{yaml}",), yaml="x: 1"),
+    "eval-other-robot": Cli(
+        ("eval", "--checkpoint", "{good}/last.pt", "--out", "{tmp}/ev", "--robot", "ur5e", *FAST), ("--robot ur5e",)
+    ),
+    # command line: compare's shortcuts
+    "compare-seconds-too-short": compare("--seconds", "0.0001", needles=("warmup.seconds", "too short")),
+    "compare-seconds-nan": compare("--seconds", "nan", needles=("--seconds",)),
+    "compare-seconds-negative": compare("--seconds", "-1", needles=("--seconds",)),
+    "compare-period-zero": compare("--period", "0", needles=("--period",)),
+    "compare-size-inf": compare("--size", "inf", needles=("--size",)),
+    "compare-offset-nan": compare("--offset", "nan", "0", "0", needles=("--offset",)),
+    "compare-passes-zero": compare("--passes", "0", needles=("--passes",)),
+    "compare-payload-negative": compare("--payload", "-1", needles=("--payload",)),
+    "unknown-option": Cli(("train", "--bogus"), ("--bogus",)),
+    # trajectory: out of the workspace, non-finite
+    "offset-out-of-workspace": train(
+        "trajectory.center_offset=[5, 0, 0]", needles=("workspace", "trajectory.shape", "center_offset [5, 0, 0]")
+    ),
+    "circle-too-large": train("trajectory.size=2.0", "warmup.seconds=5.0", needles=("trajectory", "size 2 m")),
+    "point-to-point-out-of-reach": train(
+        "trajectory.shape=point_to_point",
+        "trajectory.displacement=[3, 0, 0]",
+        "warmup.seconds=5.0",
+        needles=("workspace", "displacement [3.0, 0.0, 0.0]"),
+    ),
+    "offset-nan": train("trajectory.center_offset=[.nan, 0, 0]", needles=("trajectory.center_offset[0]", "finite")),
+    "compare-offset-out-of-workspace": compare("--offset", "0", "0", "5", needles=("trajectory", "center_offset")),
+    # checkpoints: damaged, foreign, inconsistent
+    "ckpt-truncated": evaluate(raw=lambda b: b[: len(b) // 3], needles=("truncated or corrupt",)),
+    "ckpt-empty": evaluate(raw=lambda b: b"", needles=("truncated or corrupt",)),
+    "ckpt-garbage": evaluate(raw=lambda b: b"\x00\x01 not a checkpoint " * 20, needles=("truncated or corrupt",)),
+    "ckpt-foreign-pickle": evaluate(
+        ckpt=_foreign, needles=("weights_only=True",), forbidden=("weights_only=False", "code ran", "\x1b")
+    ),
+    "ckpt-numpy-array": evaluate(
+        ckpt=lambda c: c.update(extra=np.zeros(3)), needles=("Python objects",), forbidden=("weights_only=False",)
+    ),
+    "ckpt-plain-tensor": evaluate(raw=None, ckpt=lambda c: "tensor", needles=("not a torch_nnosc checkpoint",)),
+    "ckpt-text-pass-index": evaluate(ckpt=_set(pass_index="3"), needles=("'pass_index' must be int", "str")),
+    "ckpt-text-batch-size": evaluate(ckpt=_set(batch_size="1"), needles=("'batch_size' must be int",)),
+    "ckpt-text-passes": evaluate(ckpt=_set(passes="5"), needles=("'passes' must be int",)),
+    "ckpt-negative-pass-index": evaluate(ckpt=_set(pass_index=-1), needles=("pass_index -1",)),
+    "ckpt-future-format": evaluate(ckpt=_set(format_version=99), needles=("format version 99",)),
+    "ckpt-no-tensors": evaluate(ckpt=_no_tensors, needles=("is not a tensor",)),
+    "ckpt-empty-state": evaluate(ckpt=lambda c: c["state_dict"].clear(), needles=("state does not match",)),
+    "ckpt-nan-weights": evaluate(ckpt=_nan_weight(math.nan), needles=("networks.nets.g.W", "NaN or Inf")),
+    "ckpt-inf-weights": evaluate(ckpt=_nan_weight(-math.inf), needles=("networks.nets.g.W", "NaN or Inf")),
+    "ckpt-type-contradicts-state": evaluate(
+        ckpt=_set(controller_type="lagrangian"), needles=("controller_type 'lagrangian'", "nn_observer")
+    ),
+    "ckpt-type-and-config-contradict-state": evaluate(
+        ckpt=lambda c: c.update(
+            controller_type="lagrangian", config={**c["config"], "controller": {"type": "lagrangian"}}
+        ),
+        needles=("state does not match the controller", "unexpected"),
+    ),
+    "ckpt-robot-contradicts-config": evaluate(ckpt=_set(robot="ur5e"), needles=("robot 'ur5e'", "puma560")),
+    "ckpt-config-not-a-dict": evaluate(ckpt=_set(config="nn_observer"), needles=("'config' must be dict",)),
+    "ckpt-config-unknown-key": evaluate(
+        ckpt=_config("warmup", "secnds", 3), needles=("incompatible saved config", "warmup.secnds")
+    ),
+    "ckpt-metrics-not-a-list": evaluate(ckpt=_set(metrics="pass 1"), needles=("'metrics' must be list",)),
+    "ckpt-rng-not-a-dict": evaluate(ckpt=_set(plant_rng=[1, 2]), needles=("'plant_rng' must be dict",)),
+    "ckpt-batch-contradicts-state": evaluate(ckpt=_set(batch_size=2), needles=("shape", "(1, ")),
+    "ckpt-is-a-folder": Cli(("eval", "--checkpoint", "{tmp}", *FAST), ("{tmp}", "folder")),
+    "resume-rng-garbage": Cli(
+        ("train", "--resume", "--out", "{ckptdir}", "--quiet", "--set", "warmup.passes=2"),
+        ("{ckptdir}/last.pt", "plant_rng"),
+        ckpt=_set(plant_rng={"bit_generator": "PCG64", "state": {"state": "x", "inc": "y"}}),
+    ),
+    "resume-truncated": Cli(
+        ("train", "--resume", "--out", "{ckptdir}", "--quiet", "--set", "warmup.passes=2"),
+        ("{ckptdir}/last.pt", "truncated or corrupt"),
+        raw=lambda b: b[:100],
+    ),
+}
+
+
+def _materialise(row: Cli, tmp: Path, good: Path) -> tuple[list[str], dict[str, str]]:
+    """The row's argv and needles with the placeholders filled in (and the files they name written)."""
+    values = {"tmp": str(tmp), "good": str(good), "file": str(tmp / "a_file.txt")}
+    (tmp / "a_file.txt").write_text("not a folder")
+    if row.yaml is not None:
+        (tmp / "config.yaml").write_text(row.yaml)
+        values["yaml"] = str(tmp / "config.yaml")
+    if row.ckpt is not None or row.raw is not None:
+        folder = tmp / "ckpt"
+        folder.mkdir()
+        path = folder / "last.pt"
+        data = (good / "last.pt").read_bytes()
+        if row.ckpt is not None:
+            ckpt = torch.load(good / "last.pt", weights_only=True)
+            replaced = row.ckpt(ckpt)
+            torch.save(torch.zeros(3) if replaced == "tensor" else ckpt, path)
+            data = path.read_bytes()
+        path.write_bytes(row.raw(data) if row.raw is not None else data)
+        values["ckpt"], values["ckptdir"] = str(path), str(folder)
+
+    def fill(text: str) -> str:
+        return re.sub(r"\{(\w+)\}", lambda m: values[m.group(1)], text)
+
+    return [fill(a) for a in row.argv], [fill(n) for n in row.needles]
+
+
+MARKS = {"cuda-without-gpu": no_cuda}
+
+
+def _params(rows: dict):
+    return [pytest.param(row, id=name, marks=MARKS.get(name, ())) for name, row in rows.items()]
+
+
+@pytest.mark.parametrize("row", _params(CLI_ROWS))
+def test_bad_command_line_input_exits_2_with_one_line(row: Cli, tmp_path, good, capsys):
+    argv, needles = _materialise(row, tmp_path, good)
+    code, out, err = _run(argv)
+    assert "Traceback" not in out + err
+    lines = err.strip().splitlines()
+    assert code == 2, f"exit {code}\n{err}"
+    assert len(lines) == 1, err
+    line = lines[0]
+    assert re.match(rf"nnosc( {argv[0]})?: error: ", line), line
+    assert len(line) <= MAX_LINE, line
+    for needle in needles:
+        assert needle in line, f"{needle!r} not in {line!r}"
+    for text in row.forbidden:
+        assert text not in out + err, f"{text!r} in {err!r}"
+    assert "code ran" not in capsys.readouterr().out
+    assert not list(tmp_path.rglob("pass_*.pt")), "a run started"
+
+
+def test_resume_with_a_config_warns_that_it_is_ignored(good, tmp_path):
+    """--resume takes the saved config: a --config given with it is named in a warning, not silently dropped."""
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "last.pt").write_bytes((good / "last.pt").read_bytes())
+    argv = ["train", "--resume", "--out", out, "--config", "nn_filtered", "--quiet", "--set", "warmup.passes=2"]
+    code, _, err = _run(argv)
+    assert code == 0, err
+    assert "--config nn_filtered is ignored" in err and "Traceback" not in err
+    ckpt = torch.load(out / "last.pt", weights_only=True)
+    assert ckpt["controller_type"] == "nn_observer" and ckpt["pass_index"] == 1
+
+
+def test_a_run_shorter_than_a_period_says_so_instead_of_nan(tmp_path):
+    code, _, err = _run(["train", "--out", tmp_path / "s", *FAST])
+    assert code == 0, err
+    line = next(li for li in err.splitlines() if li.startswith("pass 1:"))
+    assert "shorter than a trajectory period" in line and "nan" not in line
+
+
+def test_a_saturating_run_is_not_reported_as_plain_ok(tmp_path):
+    """Torque limits far below what the arm needs (and a divergence bound it cannot cross): nearly every
+    step saturates, the run stays finite and within its bound, and the pass line says so."""
+    xml = (Path(__file__).parents[1] / "torch_nnosc" / "assets" / "puma560.xml").read_text()
+    weak = re.sub(r'(<motor name="motor\d" joint="joint\d" ctrlrange=")[^"]+"', r'\1-2 2"', xml)
+    assert weak.count('ctrlrange="-2 2"') == 6
+    model = tmp_path / "weak_puma.xml"
+    model.write_text(weak)
+    argv = ["train", "--robot", model, "--out", tmp_path / "w", *FAST, "--set", "warmup.seconds=0.3"]
+    code, _, err = _run([*argv, "--set", "run.divergence_bound_m=10"])
+    assert code == 0 and "Traceback" not in err, err
+    line = next(li for li in err.splitlines() if li.startswith("pass 1:"))
+    assert "ok; WARNING: the commanded torque saturated on" in line, line
+
+
+# --- the library table --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def api():
+    """A PUMA observer controller and its plant 20 steps into a run: observer and weights not at zero."""
+    from torch_nnosc.config import load_config
+    from torch_nnosc.experiment import Experiment
+
+    exp = Experiment(load_config(None, ["controller.compile=false", "logging.tensorboard=false"]))
+    q = exp.plant.reset(exp.q0)
+    exp.controller.reset()
+    target = exp.trajectory.sample(torch.arange(20) * 1e-3)
+    for k in range(20):
+        q = exp.plant.step(exp.controller(q, target.row(k, 1)))
+    return exp, q, target.row(19, 1)
+
+
+def _bad(tensor: torch.Tensor, index, value) -> torch.Tensor:
+    out = tensor.clone()
+    out.view(-1)[index] = value
+    return out
+
+
+def _target(t, field: str, value):
+    return t._replace(**{field: _bad(getattr(t, field), 0, value)})
+
+
+def _controller_rows():
+    nan, inf = math.nan, math.inf
+    return {
+        "q-nan": (lambda q, t: (_bad(q, 2, nan), t), errors.NonFiniteError, "q"),
+        "q-inf": (lambda q, t: (_bad(q, 0, inf), t), errors.NonFiniteError, "q"),
+        "q-wrong-shape": (lambda q, t: (q[:, :5], t), errors.ShapeError, "q"),
+        "q-text": (lambda q, t: ("home", t), errors.ShapeError, "q"),
+        "target-p-nan": (lambda q, t: (q, _target(t, "p", nan)), errors.NonFiniteError, "p"),
+        "target-R-inf": (lambda q, t: (q, _target(t, "R", inf)), errors.NonFiniteError, "R"),
+        "target-velocity-nan": (lambda q, t: (q, _target(t, "xd_dot", nan)), errors.NonFiniteError, "xd"),
+        "target-acceleration-inf": (lambda q, t: (q, _target(t, "xd_ddot", -inf)), errors.NonFiniteError, "xd"),
+        "target-wrong-shape": (lambda q, t: (q, t._replace(p=t.p[:, :2])), errors.ShapeError, "p"),
+    }
+
+
+@pytest.mark.parametrize("name", list(_controller_rows()))
+def test_a_bad_reading_or_target_raises_and_changes_no_state(api, name):
+    exp, q, target = api
+    make, error, needle = _controller_rows()[name]
+    before = {k: v.clone() for k, v in exp.controller.state_dict().items()}
+    args = make(q, target)
+    with pytest.raises(error) as info:
+        exp.controller(*args)
+    assert isinstance(info.value, errors.NNOSCError)
+    assert needle in str(info.value), str(info.value)
+    after = exp.controller.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before), "state changed"
+    exp.controller(q, target)  # and the controller still works
+
+
+def _resolve(gains, name: str, shape: tuple[int, ...]):
+    """A network's gains as its adaptation laws take them (where they are checked, naming the network)."""
+    from torch_nnosc.specs import resolve_network_gains
+
+    return resolve_network_gains(gains, name, 1, shape, torch.float64, "cpu")
+
+
+def _spec_rows():
+    from torch_nnosc.specs import FilterSpec, LagrangianGains, NetworkGains, NetworkSpec, NullSpaceGains, ObserverGains
+
+    inf, nan = math.inf, math.nan
+    return {
+        "observer-lambda-1-inf": (lambda: ObserverGains(lambda_1=inf), errors.ConfigError, "lambda_1"),
+        "observer-l-d-nan-in-list": (lambda: ObserverGains(l_D=[300.0] * 5 + [nan]), errors.ConfigError, "l_D"),
+        "observer-lambda-2-negative": (lambda: ObserverGains(lambda_2=-60.0), errors.ConfigError, "lambda_2"),
+        "observer-xdot-max-inf-tensor": (
+            lambda: ObserverGains(xdot_max=torch.full((2, 6), inf)),
+            errors.ConfigError,
+            "xdot_max",
+        ),
+        "lagrangian-kp-text": (lambda: LagrangianGains(Kp="stiff"), errors.ConfigError, "Kp"),
+        "network-gain-f-nan": (lambda: _resolve(NetworkGains(F=nan), "g", (6,)), errors.ConfigError, "networks.g.F"),
+        "network-gain-rows-zero": (
+            lambda: _resolve(NetworkGains(F_rows=[1, 1, 1, 0, 0, 0]), "M", (6, 6)),
+            errors.ConfigError,
+            "networks.M.F_rows",
+        ),
+        "network-hidden-huge": (lambda: NetworkSpec(hidden=10**9), errors.ConfigError, "networks.hidden"),
+        "network-seed-negative": (lambda: NetworkSpec(seed=-1), errors.ConfigError, "networks.seed"),
+        "null-space-kv-inf": (lambda: NullSpaceGains(Kv=inf), errors.ConfigError, "Kv"),
+        "filter-cutoff-nan": (lambda: FilterSpec(cutoff_hz=nan), errors.ConfigError, "cutoff_hz"),
+        "filter-order-4": (lambda: FilterSpec(order=4), errors.ConfigError, "order"),
+    }
+
+
+@pytest.mark.parametrize("name", list(_spec_rows()))
+def test_bad_gains_are_refused_when_the_spec_is_made(name):
+    make, error, needle = _spec_rows()[name]
+    with pytest.raises(error) as info:
+        make()
+    assert isinstance(info.value, errors.NNOSCError) and needle in str(info.value), str(info.value)
+
+
+def _plant_rows():
+    from torch_nnosc.sim import Plant
+
+    nan, inf = math.nan, math.inf
+    return {
+        "noise-nan": (lambda p: Plant(noise_std=nan), errors.ConfigError, "noise_std"),
+        "noise-per-joint-wrong-length": (lambda p: Plant(noise_std=[1e-5] * 5), errors.ConfigError, "noise_std"),
+        "noise-negative": (lambda p: Plant(noise_std=-1e-5), errors.ConfigError, "noise_std"),
+        "control-period-inf": (lambda p: Plant(control_period=inf), errors.ConfigError, "control_period"),
+        "control-period-not-a-multiple": (lambda p: Plant(control_period=3.3e-4), errors.ConfigError, "timestep"),
+        "timestep-tiny": (lambda p: Plant(timestep=1e-9), errors.ConfigError, "physics steps"),
+        "batch-zero": (lambda p: Plant(batch_size=0), errors.ConfigError, "batch_size"),
+        "batch-huge": (lambda p: Plant(batch_size=10**9), errors.ConfigError, "batch_size"),
+        "batch-beyond-memory": (lambda p: Plant(batch_size=5000), errors.ConfigError, "GiB of memory"),  # 1 GiB
+        "seed-negative": (lambda p: Plant(seed=-1), errors.ConfigError, "seed"),
+        "payload-nan": (lambda p: Plant(payload_mass=nan), errors.ConfigError, "payload_mass"),
+        "friction-smoothing-inf": (lambda p: Plant(friction_smoothing=inf), errors.ConfigError, "friction_smoothing"),
+        "unknown-robot": (lambda p: Plant(robot="kuka"), errors.ModelFileError, "kuka"),
+        "torque-nan": (
+            lambda p: p.step(_bad(torch.zeros(1, 6, dtype=torch.float64), 1, nan)),
+            errors.NonFiniteError,
+            "tau",
+        ),
+        "torque-inf-numpy": (lambda p: p.step(np.full((1, 6), inf)), errors.NonFiniteError, "tau"),
+        "torque-wrong-shape": (lambda p: p.step(torch.zeros(1, 5, dtype=torch.float64)), errors.ShapeError, "tau"),
+        "torque-text": (lambda p: p.step("zero"), errors.ShapeError, "tau"),
+        "reset-nan": (lambda p: p.reset(torch.full((6,), nan)), errors.NonFiniteError, "q0"),
+        "reset-beyond-limits": (lambda p: p.reset(torch.full((6,), 10.0)), errors.ConfigError, "q0"),
+        "set-state-inf-velocity": (lambda p: p.set_state(qd=torch.full((6,), inf)), errors.NonFiniteError, "qd"),
+        "rng-state-garbage": (lambda p: p.set_rng_state({"bit_generator": "x"}), errors.ConfigError, "generator"),
+    }
+
+
+@pytest.fixture(scope="module")
+def plant():
+    from torch_nnosc.sim import Plant
+
+    return Plant()
+
+
+@pytest.mark.parametrize("name", list(_plant_rows()))
+def test_bad_plant_input_raises_and_changes_no_state(plant, name, monkeypatch):
+    monkeypatch.setattr("torch_nnosc._checks.physical_memory", lambda: 1 << 30)  # a 1 GiB machine
+    make, error, needle = _plant_rows()[name]
+    q = plant.reset()
+    plant.step(torch.zeros(1, 6, dtype=torch.float64))
+    before = plant.joint_positions, plant.steps, plant.commanded_torque, plant.rng_state()
+    with pytest.raises(error) as info:
+        make(plant)
+    assert isinstance(info.value, errors.NNOSCError) and needle in str(info.value), str(info.value)
+    after = plant.joint_positions, plant.steps, plant.commanded_torque, plant.rng_state()
+    assert np.array_equal(before[0], after[0]) and before[1] == after[1] and np.array_equal(before[2], after[2])
+    assert before[3] == after[3]
+    assert q.shape == (1, 6)
+
+
+def _other_api_rows():
+    from torch_nnosc.checkpoint import load_checkpoint
+    from torch_nnosc.config import load_config
+    from torch_nnosc.networks import ThreeLayerNetwork
+    from torch_nnosc.robot import load_robot
+    from torch_nnosc.trajectory import Circle
+
+    nan = math.nan
+    return {
+        "circle-radius-nan": (lambda: Circle(torch.zeros(3), torch.eye(3), radius=nan), errors.ConfigError, "radius"),
+        "circle-start-inf": (
+            lambda: Circle(torch.tensor([math.inf, 0, 0]), torch.eye(3)),
+            errors.ConfigError,
+            "start pose",
+        ),
+        "load-config-override-inf": (
+            lambda: load_config(None, ["networks.kappa=.inf"]),
+            errors.ConfigError,
+            "networks.kappa",
+        ),
+        "load-checkpoint-missing": (lambda: load_checkpoint("/nonexistent/last.pt"), errors.CheckpointError, "last.pt"),
+        "network-beyond-memory": (  # petabytes, refused before torch allocates anything
+            lambda: ThreeLayerNetwork(13, 4096, (6, 6), batch_size=10**6),
+            errors.ConfigError,
+            "GiB of memory",
+        ),
+        "robot-model-missing": (lambda: load_robot("/nonexistent/arm.urdf"), errors.ModelFileError, "arm.urdf"),
+    }
+
+
+@pytest.mark.parametrize("name", list(_other_api_rows()))
+def test_other_bad_library_input_raises_a_typed_error(name):
+    make, error, needle = _other_api_rows()[name]
+    with pytest.raises(error) as info:
+        make()
+    assert isinstance(info.value, errors.NNOSCError) and needle in str(info.value), str(info.value)
+
+
+def test_the_table_has_at_least_forty_rows():
+    rows = len(CLI_ROWS) + len(_controller_rows()) + len(_spec_rows()) + len(_plant_rows()) + len(_other_api_rows())
+    assert len(CLI_ROWS) >= 40 and rows >= 80, rows

@@ -1,0 +1,70 @@
+"""Atomic writes and output checks: a failed write leaves the old file and no temporary file."""
+
+import json
+
+import pytest
+
+from torch_nnosc._io import (
+    atomic_write,
+    atomic_write_json,
+    atomic_write_text,
+    cache_dir,
+    ensure_dir,
+    ensure_file_target,
+)
+from torch_nnosc.errors import OutputError
+
+
+def test_atomic_write_replaces_the_file_and_leaves_no_temporary(tmp_path):
+    target = tmp_path / "out.txt"
+    atomic_write_text(target, "one")
+    atomic_write_text(target, "two")
+    assert target.read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_a_failing_writer_keeps_the_previous_file(tmp_path):
+    target = tmp_path / "out.bin"
+    atomic_write_text(target, "good")
+
+    def broken(fh):
+        fh.write(b"half")
+        raise RuntimeError("disk gone")
+
+    with pytest.raises(RuntimeError, match="disk gone"):
+        atomic_write(target, broken)
+    assert target.read_text() == "good"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bin"]
+
+
+def test_json_that_cannot_be_serialised_fails_before_touching_the_file(tmp_path):
+    target = tmp_path / "m.json"
+    atomic_write_json(target, {"a": 1.5})
+    circular: dict = {}
+    circular["self"] = circular
+    with pytest.raises(ValueError, match="[Cc]ircular"):
+        atomic_write_json(target, circular)
+    assert json.loads(target.read_text()) == {"a": 1.5}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def test_output_checks_name_the_problem(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError, match="is not a folder"):
+        ensure_dir(tmp_path / "file")
+    with pytest.raises(OutputError, match="is a folder"):
+        ensure_file_target(tmp_path)
+    assert ensure_dir(tmp_path / "a" / "b").is_dir()
+
+
+def test_a_folder_below_a_file_is_refused_before_any_work(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError, match="cannot write"):
+        ensure_dir(tmp_path / "file" / "sub")
+    with pytest.raises(OutputError):
+        atomic_write_text(tmp_path / "file" / "out.json", "{}")
+
+
+def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("TORCH_NNOSC_CACHE", str(tmp_path / "c"))
+    assert cache_dir() == tmp_path / "c"
