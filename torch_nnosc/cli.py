@@ -241,7 +241,7 @@ def cmd_eval(args) -> int:
     from ._io import atomic_write_json, ensure_dir, ensure_file_target
     from .checkpoint import load_controller
     from .config import config_to_dict
-    from .experiment import Experiment, format_table1
+    from .experiment import Experiment, format_table1, table_row
     from .logger import NullLogger, TensorBoardLogger
     from .plots import save_run_figures
 
@@ -279,13 +279,7 @@ def cmd_eval(args) -> int:
     table = {
         "controllers": {
             cfg.name: {
-                "type": cfg.controller.type,
-                "robot": exp.plant.robot.name,
-                "max_pos_mm": m.max_pos_mm,
-                "max_ori_deg": m.max_ori_deg,
-                "rms_pos_mm": m.rms_pos_mm,
-                "status": m.status,
-                "payload": m.payload,
+                **table_row(cfg.controller.type, exp.plant.robot.name, m),
                 "measured": {"warnings": m.warnings, "saturation_fraction": m.saturation_fraction},
             }
         }

@@ -753,22 +753,8 @@ class NNFilteredController(_NNController):
     """
 
     CONTROLLER_TYPE = "nn_filtered"
-    SIGNALS = (
-        "s",
-        "F",
-        "F_star",
-        "xhat_dot",
-        "xr_dot",
-        "qhat_dot",
-        "J",
-        "p",
-        "R",
-        "M_hat",
-        "B_hat",
-        "g_hat",
-        "tau_hat",
-        "sigma",
-    )
+    # the observer controller's signals without its observer's (x̃, ẋ0); "s" is r here (eq. 122)
+    SIGNALS = tuple(k for k in NNObserverController.SIGNALS if k not in ("x_tilde", "x0_dot"))
 
     def __init__(
         self,

@@ -65,6 +65,7 @@ __all__ = [
     "format_table1",
     "PAPER_TABLE1",
     "LABELS",
+    "table_row",
 ]
 
 log = logging.getLogger(__name__)
@@ -547,13 +548,7 @@ def run_table1(
         )
         m = measured.metrics
         out["controllers"][name] = {
-            "type": cfg.controller.type,
-            "robot": exp.plant.robot.name,
-            "max_pos_mm": m.max_pos_mm,
-            "max_ori_deg": m.max_ori_deg,
-            "rms_pos_mm": m.rms_pos_mm,
-            "status": m.status,
-            "payload": m.payload,
+            **table_row(cfg.controller.type, exp.plant.robot.name, m),
             "null_space_max_rad": m.null_space_max_rad,
             "measured": m.to_dict(),
             "passes": [r.metrics.to_dict() for r in records],
@@ -567,6 +562,19 @@ def run_table1(
             )
     out["wall_seconds"] = time.perf_counter() - wall0
     return out
+
+
+def table_row(kind: str, robot: str, m: RunMetrics) -> dict:
+    """One controller's entry of a Table 1 result (what :func:`format_table1` prints)."""
+    return {
+        "type": kind,
+        "robot": robot,
+        "max_pos_mm": m.max_pos_mm,
+        "max_ori_deg": m.max_ori_deg,
+        "rms_pos_mm": m.rms_pos_mm,
+        "status": m.status,
+        "payload": m.payload,
+    }
 
 
 def format_table1(result: dict) -> str:
