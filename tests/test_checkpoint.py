@@ -249,3 +249,28 @@ def test_gains_follow_the_config_and_weights_the_checkpoint(tmp_path, trained):
     assert torch.equal(other.networks.nets["g"].W, exp.controller.networks.nets["g"].W)
     reloaded, _, _ = load_controller(path, overrides=["controller.lambda_1=25"], compile=False)
     assert float(reloaded.lambda_1.max()) == 25.0
+
+
+def test_a_loaded_controller_starts_near_the_gravity_load(tmp_path, trained):
+    """Issue 11's case (1,412 N m on the first step before the fix): a controller loaded for a new run,
+    called from rest at the start pose, commands a torque of the order of the gravity load (MuJoCo's
+    qfrc_bias at rest; after a 0.5 s warm-up ĝx + τ̂x is not yet gravity, hence "of the order"),
+    within the torque limits; with the saved, moving observer (continue_run) it is further off."""
+    import mujoco
+
+    cfg, exp, _ = trained
+    path = save_checkpoint(tmp_path / "last.pt", exp.controller, cfg, 0, 1)
+    fresh, _, _ = load_controller(path, compile=False)
+    q = exp.plant.reset(exp.q0)
+    target = exp.trajectory.sample(torch.zeros(1, dtype=torch.float64))
+    tau = fresh(q, target)[0].numpy()
+    model = exp.plant.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = exp.q0.numpy()
+    mujoco.mj_forward(model, data)
+    gravity = data.qfrc_bias.copy()
+    assert abs(tau - gravity).max() < abs(gravity).max()  # [N m]
+    assert (abs(tau) < exp.plant.torque_limit).all()
+    cont, _, _ = load_controller(path, compile=False, continue_run=True)
+    tau_cont = cont(exp.plant.reset(exp.q0), target)[0].numpy()
+    assert abs(tau_cont - gravity).max() > abs(tau - gravity).max()

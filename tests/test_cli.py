@@ -303,6 +303,35 @@ def test_compare_prints_table1_and_writes_json(tmp_path):
     assert data["command"].startswith("nnosc compare")
 
 
+def test_compare_with_a_config_file_runs_it_in_place_of_its_preset(tmp_path):
+    """--config FILE (e.g. nnosc tune's best.yaml) replaces its type's preset; alone it runs only that
+    controller, with --all the other presets too; two files of one type are refused (exit 2)."""
+    cfg = tmp_path / "mine.yaml"
+    cfg.write_text("name: mine\ncontroller:\n  type: nn_observer\n  lambda_1: 20.0\n")
+    common = ["--passes", "1", "--seconds", "0.2", "--quiet", "--set", "controller.compile=false"]
+    nnosc("compare", "--config", cfg, "--json", tmp_path / "a.json", *common)
+    data = json.loads((tmp_path / "a.json").read_text())
+    assert set(data["controllers"]) == {"nn_observer"}
+    assert data["controllers"]["nn_observer"]["config"]["controller"]["lambda_1"] == 20.0
+    nnosc(
+        "compare",
+        "--config",
+        cfg,
+        "--all",
+        "--controllers",
+        "nn_observer",
+        "lagrangian",
+        "--json",
+        tmp_path / "b.json",
+        *common,
+    )
+    data = json.loads((tmp_path / "b.json").read_text())
+    assert set(data["controllers"]) == {"nn_observer", "lagrangian"}
+    assert data["controllers"]["nn_observer"]["config"]["name"] == "mine"
+    bad = nnosc("compare", "--config", cfg, "--config", cfg, *common, check=False)
+    assert bad.returncode == 2 and "a second nn_observer config" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_compare_with_a_payload_picked_up_during_the_run(tmp_path):
     """--payload 3 --payload-at 0.3 reaches the plant of every run and adds the recovery columns."""
     result = nnosc(

@@ -336,10 +336,16 @@ def cmd_compare(args) -> int:
         value = getattr(args, attr)
         if value is not None:
             overrides.append(f"{key}={list(value) if isinstance(value, list) else value}")
-    names = args.controllers or list(PRESETS)
+    files = {}  # controller type -> a config file that replaces that type's preset
+    for path in args.config or []:
+        cfg = load_config(path, overrides, robot=args.robot)
+        if cfg.controller.type in files:
+            raise ConfigError(f"--config {path}: a second {cfg.controller.type} config (one per controller type)")
+        files[cfg.controller.type] = cfg
+    names = args.controllers or (list(files) if files and not args.all else list(PRESETS))
     configs = {}
     for name in names:
-        cfg = load_config(name, overrides, robot=args.robot)
+        cfg = files.get(name) or load_config(name, overrides, robot=args.robot)
         cfg.logging.tensorboard = False
         configs[name] = cfg
     bar = _Bar(not args.quiet, configs[names[0]].plant.control_period)
@@ -537,6 +543,14 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--controllers", nargs="+", choices=options(ControllerType), help="subset of controllers (default: all three)"
     )
+    c.add_argument(
+        "--config",
+        action="append",
+        metavar="FILE",
+        help="a config (e.g. nnosc tune's best.yaml) that replaces its controller type's preset; repeatable; "
+        "with --config only those controllers run unless --all",
+    )
+    c.add_argument("--all", action="store_true", help="with --config: also run the other controllers' presets")
     c.set_defaults(func=cmd_compare)
 
     u = sub.add_parser(
