@@ -5,7 +5,10 @@ would) and read MuJoCo's own functions (``mj_fullM``, ``qfrc_bias``, ``mj_jacSit
 pose): an oracle that shares no code with torch_nnosc's RNEA or pytorch-kinematics chain.
 """
 
+import io
 import json
+import logging
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 from typing import NamedTuple
 
@@ -123,3 +126,28 @@ def rotation(axis, angle: float) -> torch.Tensor:
     axis = axis / axis.norm()
     K = torch.tensor([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], dtype=torch.float64)
     return torch.eye(3, dtype=torch.float64) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+class CliResult(NamedTuple):
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_nnosc(*args) -> CliResult:
+    """``nnosc ARGS`` in this process, its output captured; the package logger (which main()
+    configures) is restored after."""
+    from torch_nnosc.cli import main
+
+    logger = logging.getLogger("torch_nnosc")
+    saved = logger.handlers[:], logger.level, logger.propagate
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:  # argparse: --help, usage errors
+                code = exc.code
+    finally:
+        logger.handlers[:], logger.level, logger.propagate = saved
+    return CliResult(code, out.getvalue(), err.getvalue())

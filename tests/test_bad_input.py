@@ -12,7 +12,6 @@ compilation, 0.05 s passes), so a row that is accepted by mistake fails fast ins
 
 from __future__ import annotations
 
-import logging
 import math
 import re
 from collections.abc import Callable
@@ -22,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import run_nnosc
 
 from torch_nnosc import errors
-from torch_nnosc.cli import main
 
 FAST = [
     "--quiet",
@@ -41,22 +40,7 @@ MAX_LINE = 600  # characters: an error line quotes values, never unbounded text
 
 
 def _run(argv: list[str]) -> tuple[int, str, str]:
-    """``nnosc ARGV`` in this process; the package logger (which main() configures) is restored after."""
-    import contextlib
-    import io
-
-    logger = logging.getLogger("torch_nnosc")
-    saved = logger.handlers[:], logger.level, logger.propagate
-    out, err = io.StringIO(), io.StringIO()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main([str(a) for a in argv])
-            except SystemExit as exc:  # argparse usage errors
-                code = exc.code
-    finally:
-        logger.handlers[:], logger.level, logger.propagate = saved
-    return code, out.getvalue(), err.getvalue()
+    return tuple(run_nnosc(*argv))
 
 
 @pytest.fixture(scope="module")

@@ -4,51 +4,30 @@
 Most commands run in-process through ``torch_nnosc.cli.main`` (no interpreter start-up per call);
 signals, ``--help`` and the default output folder run in a real subprocess."""
 
-import io
 import json
-import logging
 import os
 import re
 import signal
 import subprocess
 import sys
 import time
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
-from typing import NamedTuple
 
 import pytest
 import torch
+from conftest import CliResult, run_nnosc
 
 from torch_nnosc.checkpoint import load_checkpoint, load_controller
-from torch_nnosc.cli import main
 
 FAST = ["--quiet", "--set", "controller.compile=false", "--set", "warmup.seconds=0.2"]
 REPO = Path(__file__).resolve().parents[1]
 
 
-class Result(NamedTuple):
-    returncode: int
-    stdout: str
-    stderr: str
-
-
-def nnosc(*args, check=True) -> Result:
-    """Run ``nnosc ARGS`` in this process, capturing its output; the package logger is restored after."""
-    logger = logging.getLogger("torch_nnosc")
-    saved = logger.handlers[:], logger.level, logger.propagate
-    out, err = io.StringIO(), io.StringIO()
-    try:
-        with redirect_stdout(out), redirect_stderr(err):
-            try:
-                code = main([str(a) for a in args])
-            except SystemExit as exc:  # argparse: --help, usage errors
-                code = exc.code
-    finally:
-        logger.handlers[:], logger.level, logger.propagate = saved
-    result = Result(code, out.getvalue(), err.getvalue())
-    if check and code != 0:
-        raise AssertionError(f"exit {code}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}")
+def nnosc(*args, check=True) -> CliResult:
+    """Run ``nnosc ARGS`` in this process (conftest.run_nnosc); ``check``: fail on a non-zero exit."""
+    result = run_nnosc(*args)
+    if check and result.returncode != 0:
+        raise AssertionError(f"exit {result.returncode}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}")
     return result
 
 

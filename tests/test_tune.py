@@ -5,23 +5,20 @@ resuming, two processes on one storage, Ctrl-C and the command's exit codes.
 Most tests replace the simulation by a recording stand-in (``evaluate=``); one compares a real
 batch with single-robot runs, and the command-line tests run tiny real batches."""
 
-import io
-import logging
 import math
 import os
 import signal
 import subprocess
 import sys
 import time
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import optuna
 import pytest
+from conftest import run_nnosc
 from optuna.trial import TrialState
 
 from torch_nnosc import tune as tune_module
-from torch_nnosc.cli import main
 from torch_nnosc.config import PerRobot, load_config
 from torch_nnosc.errors import TuneError
 from torch_nnosc.specs import stability_products
@@ -253,19 +250,7 @@ def test_outputs_are_checked_before_the_study_or_any_simulation(base, tmp_path):
 
 
 # --- the command ------------------------------------------------------------------------------
-def nnosc(*args):
-    logger = logging.getLogger("torch_nnosc")
-    saved = logger.handlers[:], logger.level, logger.propagate
-    out, err = io.StringIO(), io.StringIO()
-    try:
-        with redirect_stdout(out), redirect_stderr(err):
-            try:
-                code = main([str(a) for a in args])
-            except SystemExit as exc:
-                code = exc.code
-    finally:
-        logger.handlers[:], logger.level, logger.propagate = saved
-    return code, out.getvalue(), err.getvalue()
+nnosc = run_nnosc
 
 
 def _one_line(code, err, expected=2):
