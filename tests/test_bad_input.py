@@ -269,6 +269,39 @@ CLI_ROWS = {
     "ckpt-rng-not-a-dict": evaluate(ckpt=_set(plant_rng=[1, 2]), needles=("'plant_rng' must be dict",)),
     "ckpt-batch-contradicts-state": evaluate(ckpt=_set(batch_size=2), needles=("shape", "(1, ")),
     "ckpt-is-a-folder": Cli(("eval", "--checkpoint", "{tmp}", *FAST), ("{tmp}", "folder")),
+    # identify: its config keys, its arguments, its output (all refused before any logged run)
+    "identify-no-paths": train("identify.paths=[]", needles=("identify.paths",)),
+    "identify-repeated-path": train("identify.paths=[circle, circle]", needles=("identify.paths", "distinct")),
+    "identify-unknown-path": train("identify.paths=[spiral]", needles=("identify.paths[0]", "spiral")),
+    "identify-zero-decimate": train("identify.decimate=0", needles=("identify.decimate",)),
+    "identify-cutoff-beyond-nyquist": train("identify.cutoff_hz=600", needles=("identify.cutoff_hz", "Nyquist")),
+    "identify-drop-everything": train(
+        "identify.seconds=1.0", "identify.drop_seconds=2.0", needles=("identify.drop_seconds", "leaves nothing")
+    ),
+    "identify-negative-ridge": train("identify.ridge=-0.1", needles=("identify.ridge",)),
+    "identify-bad-paths-argument": Cli(
+        ("identify", "--checkpoint", "{good}/last.pt", "--paths", "circle,spiral", *FAST), ("--paths", "spiral")
+    ),
+    "identify-out-is-its-checkpoint": Cli(
+        ("identify", "--checkpoint", "{ckpt}", "--out", "{ckpt}", *FAST), ("{ckpt}", "must not replace"), ckpt=_set()
+    ),
+    "identify-out-in-a-file": Cli(
+        ("identify", "--checkpoint", "{good}/last.pt", "--out", "{file}/x.pt", *FAST), ("{file}",)
+    ),
+    "identify-json-over-its-checkpoint": Cli(
+        ("identify", "--checkpoint", "{ckpt}", "--json", "{ckpt}", *FAST), ("--json", "would replace"), ckpt=_set()
+    ),
+    "identify-damaged-saved-config": Cli(
+        ("identify", "--checkpoint", "{ckpt}", *FAST),
+        ("{ckpt}", "incompatible saved config", "logging"),
+        ckpt=lambda c: c["config"].__setitem__("logging", [1]),
+    ),
+    "identify-truncated-checkpoint": Cli(
+        ("identify", "--checkpoint", "{ckpt}", *FAST), ("{ckpt}", "truncated or corrupt"), raw=lambda b: b[:100]
+    ),
+    "ckpt-identification-not-a-dict": evaluate(
+        ckpt=_set(identification=[1]), needles=("'identification' must be dict",)
+    ),
     "resume-rng-garbage": Cli(
         ("train", "--resume", "--out", "{ckptdir}", "--quiet", "--set", "warmup.passes=2"),
         ("{ckptdir}/last.pt", "plant_rng"),

@@ -127,9 +127,9 @@ def test_eval_writes_metrics_and_figures(trained, tmp_path):
     assert "weights/W_M" in eval_tags and "hparam/max_pos_mm" in eval_tags
 
 
-def test_eval_without_adaptation_keeps_the_weights(trained, tmp_path):
+def test_eval_without_adaptation_keeps_the_weights_and_reports_the_adaptive_run_beside(trained, tmp_path):
     out, _ = trained
-    nnosc(
+    result = nnosc(
         "eval",
         "--checkpoint",
         out / "last.pt",
@@ -145,6 +145,59 @@ def test_eval_without_adaptation_keeps_the_weights(trained, tmp_path):
     saved = load_checkpoint(out / "last.pt")["state_dict"]
     norms = metrics["metrics"]["weight_norms"]
     assert norms["W_g"] == pytest.approx(float(saved["networks.nets.g.W"].norm()), rel=1e-12)
+    adaptive = metrics["adaptive_metrics"]  # the same weights, adapting: what freezing costs
+    assert adaptive["status"] == "ok" and adaptive["weight_norms"]["W_g"] != norms["W_g"]
+    assert metrics["frozen_over_adaptive"] == pytest.approx(metrics["metrics"]["max_pos_mm"] / adaptive["max_pos_mm"])
+    assert "frozen weights" in result.stdout and "adaptive (same weights)" in result.stdout
+    assert "frozen / adaptive max |e_pos|" in result.stderr
+
+
+def test_identify_writes_a_checkpoint_that_eval_reports(trained, tmp_path):
+    out, _ = trained
+    target = tmp_path / "ident.pt"
+    sets = ["identify.seconds=0.5", "identify.drop_seconds=0.1", "identify.decimate=1"]
+    result = nnosc(
+        "identify",
+        "--checkpoint",
+        out / "last.pt",
+        "--out",
+        target,
+        "--paths",
+        "circle,sweep",
+        "--json",
+        tmp_path / "fit.json",
+        *FAST,
+        *[x for kv in sets for x in ("--set", kv)],
+    )
+    assert "logged circle" in result.stderr and "logged sweep" in result.stderr and "refit" in result.stderr
+    report = json.loads((tmp_path / "fit.json").read_text())
+    assert report["paths"] == ["circle", "sweep"] and report["fit"]["rows"] > 0
+    assert torch.load(target, weights_only=True)["identification"]["fit"] == report["fit"]
+    evaluated = nnosc("eval", "--checkpoint", target, "--out", tmp_path / "ev", "--no-adapt", *FAST)
+    assert "identified" in evaluated.stderr
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["identification"]["fit"] == report["fit"]
+    copy = tmp_path / "copy" / "last.pt"  # the default --out: next to the checkpoint
+    copy.parent.mkdir()
+    copy.write_bytes((out / "last.pt").read_bytes())
+    nnosc("identify", "--checkpoint", copy, "--paths", "circle", *FAST, *[x for kv in sets for x in ("--set", kv)])
+    assert (copy.parent / "identified.pt").is_file()
+
+
+def test_identify_exits_1_when_a_logged_run_diverges_and_writes_nothing(trained, tmp_path):
+    out, _ = trained
+    sets = ["identify.seconds=0.5", "identify.drop_seconds=0.1", "run.divergence_bound_m=1e-7"]
+    result = nnosc(
+        "identify",
+        "--checkpoint",
+        out / "last.pt",
+        "--out",
+        tmp_path / "x.pt",
+        *FAST,
+        *[x for kv in sets for x in ("--set", kv)],
+        check=False,
+    )
+    assert result.returncode == 1 and "diverged" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "x.pt").exists()
 
 
 def test_resume_continues_from_the_saved_pass(tmp_path):

@@ -23,7 +23,7 @@ LAYERS = [
     {"networks", "laws", "observer", "filters", "trajectory", "stability", "_kernel"},
     {"controllers"},
     {"config", "build", "checkpoint"},
-    {"experiment", "logger", "plots", "tune"},
+    {"experiment", "logger", "plots", "tune", "identify"},
     {"cli", "__main__"},
 ]
 LAYER = {module: i for i, modules in enumerate(LAYERS) for module in modules}

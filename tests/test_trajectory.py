@@ -9,7 +9,7 @@ import torch
 from torch_nnosc.errors import ConfigError, TrajectoryError
 from torch_nnosc.kinematics import Kinematics, pose_error
 from torch_nnosc.robot import load_robot
-from torch_nnosc.trajectory import Circle, FigureEight, PointToPoint, make_trajectory, validate_trajectory
+from torch_nnosc.trajectory import Circle, FigureEight, PointToPoint, Sweep, make_trajectory, validate_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def _fd_check(traj, t0=0.3, h=1e-5):
     torch.testing.assert_close(s.xd_ddot[1, :3], a, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("cls", [Circle, FigureEight, PointToPoint])
+@pytest.mark.parametrize("cls", [Circle, FigureEight, PointToPoint, Sweep])
 def test_starts_at_rest_at_the_start_pose_and_derivatives_are_consistent(cls, start):
     traj = cls(*start)
     s = traj.sample(torch.zeros(1))
@@ -86,9 +86,28 @@ def test_point_to_point_reaches_and_holds_the_displacement(start):
     assert float(s.xd_dot[1:].abs().max()) == 0.0 and float(s.xd_ddot[1:].abs().max()) == 0.0
 
 
+def test_sweep_visits_the_cube_corners_at_rest_one_axis_per_move_and_repeats(start):
+    traj = Sweep(*start, size=0.05, period=2.0)  # cube edge 0.1 m, one edge per second
+    assert traj.period == 8.0
+    corners = traj.sample(torch.arange(9, dtype=torch.float64))
+    offsets = corners.p - start[0].double()
+    expected = torch.tensor(Sweep.CORNERS + (Sweep.CORNERS[0],), dtype=torch.float64) * 0.1
+    torch.testing.assert_close(offsets, expected, rtol=0, atol=1e-15)
+    assert float(corners.xd_dot.abs().max()) == 0.0 and float(corners.xd_ddot.abs().max()) < 1e-12  # at rest
+    assert len({tuple(c) for c in Sweep.CORNERS}) == 8  # every corner once per loop
+    for a, b in zip(Sweep.CORNERS, Sweep.CORNERS[1:] + Sweep.CORNERS[:1], strict=True):
+        assert sum(x != y for x, y in zip(a, b, strict=True)) == 1  # each move along one axis
+    mid = traj.sample(torch.tensor([0.5, 8.5]))
+    torch.testing.assert_close(mid.p[0], mid.p[1])  # periodic
+    torch.testing.assert_close(mid.p[0] - start[0].double(), torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
+    speed = traj.sample(torch.linspace(0, 8, 801)).xd_dot[:, :3].norm(dim=1)
+    assert float(speed.max()) == pytest.approx(1.875 * 0.1 / 1.0, rel=1e-3)  # quintic peak 15/8 · edge / time
+
+
 def test_make_trajectory_and_bad_arguments(start):
     assert isinstance(make_trajectory("figure_eight", *start), FigureEight)
     assert make_trajectory("circle", *start, size=0.05).radius == 0.05
+    assert isinstance(make_trajectory("sweep", *start), Sweep)
     with pytest.raises(ConfigError, match="trajectory shape"):
         make_trajectory("spiral", *start)
     with pytest.raises(ConfigError, match="trajectory plane"):

@@ -15,7 +15,8 @@ description), ``kinematics``, ``dynamics`` (eqs. 1-5), ``sim`` (the only module 
 MuJoCo), ``networks`` (eqs. 37-40), ``laws`` (eqs. 61, 71-78, 124-131), ``observer`` (eqs. 31-32,
 112-117), ``controllers`` (eqs. 17-22, 118-123, Lagrangian baseline), ``trajectory``, ``config``,
 ``build``, ``checkpoint``, ``experiment`` (closed loop, warm-up, Table 1), ``stability``
-(Proposition 4.1), ``tune`` (gain search with Optuna), ``cli``.
+(Proposition 4.1), ``tune`` (gain search with Optuna), ``identify`` (a least-squares refit of ĝx,
+τ̂x after warm-up), ``cli``.
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ _LAZY = {
     "Circle": "trajectory",
     "FigureEight": "trajectory",
     "PointToPoint": "trajectory",
+    "Sweep": "trajectory",
+    "refit_output_layers": "identify",
     "ExperimentConfig": "config",
     "load_config": "config",
     "build_controller": "build",
@@ -130,6 +133,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
         TuneError,
     )
     from .experiment import Experiment, closed_loop_run, format_table1, run_table1
+    from .identify import refit_output_layers
     from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle
     from .networks import TermNetworks, ThreeLayerNetwork
     from .observer import VelocityObserver
@@ -146,4 +150,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
     )
     from .stability import proposition_4_1
     from .targets import Pose, TaskTarget
-    from .trajectory import Circle, FigureEight, PointToPoint
+    from .trajectory import Circle, FigureEight, PointToPoint, Sweep

@@ -119,7 +119,7 @@ def build_trajectory(
     horizon = cfg.warmup.seconds if seconds is None else seconds
     # the path repeats, so checking the ramp and two periods covers a pass of any length
     if t.shape != "point_to_point":
-        horizon = min(horizon, t.ramp + 2 * t.period)
+        horizon = min(horizon, t.ramp + 2 * traj.period)
     try:
         path = validate_trajectory(traj, kin, horizon, home, check_dt=t.check_dt)
     except TrajectoryError as exc:  # name the keys that made the path

@@ -9,6 +9,7 @@ so it loads with ``torch.load(path, weights_only=True)`` and nothing in it can e
     state_dict                                           weights Ŵ, V̂, gains, observer/filter state
     pass_index, passes, metrics                          warm-up progress (per-pass RunMetrics dicts)
     plant_rng                                            the measurement-noise generator (exact resume)
+    identification                                       written by ``nnosc identify``: the fit's report
 
 :func:`save_checkpoint` writes through :func:`torch_nnosc._io.atomic_write` (temporary file,
 fsync, rename, fsync of the folder), so a crash or a kill mid-save leaves the previous file intact.
@@ -51,7 +52,7 @@ _REQUIRED = {
     "state_dict": dict,
     "pass_index": int,
 }
-_OPTIONAL = {"robot": str, "passes": int, "metrics": list, "plant_rng": dict}
+_OPTIONAL = {"robot": str, "passes": int, "metrics": list, "plant_rng": dict, "identification": dict}
 # learned or run-time state; every other buffer (gains, bounds, model parameters) follows the config
 _WEIGHT_KEYS = ("networks.",)
 _RUN_STATE_KEYS = tuple(
@@ -68,6 +69,7 @@ def save_checkpoint(
     passes: int,
     metrics: list[dict] | None = None,
     plant_rng: dict | None = None,
+    identification: dict | None = None,
 ) -> Path:
     """Write a checkpoint atomically (temp file + fsync + rename). Returns the path."""
     payload = {
@@ -85,6 +87,8 @@ def save_checkpoint(
         "metrics": list(metrics or []),
         "plant_rng": plant_rng,
     }
+    if identification is not None:
+        payload["identification"] = identification
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 

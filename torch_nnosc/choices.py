@@ -24,7 +24,7 @@ __all__ = [
 
 ControllerType = Literal["nn_observer", "nn_filtered", "lagrangian"]
 NetworkName = Literal["M", "B", "g", "tau"]
-TrajectoryShape = Literal["circle", "figure_eight", "point_to_point"]
+TrajectoryShape = Literal["circle", "figure_eight", "point_to_point", "sweep"]
 Plane = Literal["xy", "xz", "yz"]
 BoundMode = Literal["stop", "projection"]  # eq. (61): the paper's stop rule, or projection
 FilterOrder = Literal[1, 2, 3]

@@ -1,7 +1,9 @@
-"""The ``nnosc`` command: warm-up training, evaluation from a checkpoint, Table 1 and a gain search.
+"""The ``nnosc`` command: warm-up training, evaluation from a checkpoint, identification, Table 1 and a
+gain search.
 
     nnosc train   [--robot R] [--config FILE|PRESET] [--out DIR] [--set KEY=VALUE]... [--resume]
     nnosc eval    --checkpoint PATH [--robot R] [--out DIR] [--set KEY=VALUE]... [--no-adapt] [--json PATH]
+    nnosc identify --checkpoint PATH [--out PATH] [--paths circle,figure_eight,sweep] [--set KEY=VALUE]...
     nnosc compare [--robot R] [--passes N] [--seconds S] [--json PATH] [--shape ...] [--size M]
                   [--period S] [--offset X Y Z] [--payload KG] [--payload-at S] [--set KEY=VALUE]...
     nnosc tune    [--robot R] [--config FILE|PRESET] [--trials N] [--batch B] [--storage URL|FILE]
@@ -237,6 +239,19 @@ def cmd_train(args) -> int:
 
 
 # --- eval ---------------------------------------------------------------------------------------
+def _model_line(label: str, e: dict) -> None:
+    log.info(
+        "%snetworks vs model along the run: |g_hat - gx|/|gx| mean %.3f (max %.3f), |M_hat - Mx|/|Mx| mean "
+        "%.3f (max %.3f), |(g_hat + tau_hat) - (gx + tau_x)|/|gx + tau_x| mean %.3f",
+        label,
+        e["g_rel_mean"],
+        e["g_rel_max"],
+        e["M_rel_mean"],
+        e["M_rel_max"],
+        e["g_plus_tau_rel_mean"],
+    )
+
+
 def cmd_eval(args) -> int:
     from ._io import atomic_write_json, ensure_dir, ensure_file_target
     from .checkpoint import load_controller
@@ -251,67 +266,141 @@ def cmd_eval(args) -> int:
     controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
     if args.robot is not None and args.robot != ckpt.get("robot"):
         raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {ckpt.get('robot')}")
+    # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
+    # loaded now so that both runs see the same file
+    beside = args.no_adapt and cfg.controller.type != "lagrangian"
+    live = load_controller(ckpt_path, adapt=True, overrides=args.set)[0] if beside else None
     ensure_dir(out)
     exp = Experiment(cfg, controller)
+    exp_live = Experiment(cfg, live) if live is not None else None
     logger = TensorBoardLogger(out / "tb") if cfg.logging.tensorboard else NullLogger()
     bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
     log.info(
-        "evaluating %s (%s on %s, after warm-up pass %d): %g s, adaptation %s",
+        "evaluating %s (%s on %s, after warm-up pass %d%s): %g s, adaptation %s",
         ckpt_path,
         ckpt["controller_type"],
         exp.plant.robot.name,
         ckpt["pass_index"] + 1,
+        ", identified" if ckpt.get("identification") else "",
         cfg.warmup.seconds,
-        "off" if args.no_adapt else "on",
+        "off (then on, for comparison)" if beside else ("off" if args.no_adapt else "on"),
     )
     _compile_note(cfg)
+    adaptive = None
     try:
         _graceful_interrupts(args)
-        rec = exp.run(logger=logger, progress=bar.factory(cfg.name)(0, 0))
+        rec = exp.run(logger=logger, progress=bar.factory(cfg.name + (" frozen" if beside else ""))(0, 0))
         m = rec.metrics
         logger.hparams(
             _hparams(cfg, f"eval of {ckpt_path.name}"),
             {"max_pos_mm": m.max_pos_mm, "max_ori_deg": m.max_ori_deg, "rms_pos_mm": m.rms_pos_mm},
         )
+        if exp_live is not None:
+            adaptive = exp_live.run(progress=bar.factory(cfg.name + " adaptive")(0, 0)).metrics
     finally:
         bar.close()
         logger.close()
-    table = {
-        "controllers": {
-            cfg.name: {
-                **table_row(cfg.controller.type, exp.plant.robot.name, m),
-                "measured": {"warnings": m.warnings, "saturation_fraction": m.saturation_fraction},
-            }
+
+    def row(metrics, label=None):
+        entry = {
+            **table_row(cfg.controller.type, exp.plant.robot.name, metrics),
+            "measured": {"warnings": metrics.warnings, "saturation_fraction": metrics.saturation_fraction},
         }
-    }
-    print(format_table1(table))
-    if m.status != "ok":
-        log.error("run %s: %s", m.status, m.message)
-    for warning in m.warnings:
-        log.warning("WARNING: %s", warning)
-    if m.model_error:
-        e = m.model_error
+        return {**entry, "label": label} if label else entry
+
+    rows = {cfg.name: row(m, "frozen weights" if beside else None)}
+    if adaptive is not None:
+        rows[f"{cfg.name} adaptive"] = row(adaptive, "adaptive (same weights)")
+    print(format_table1({"controllers": rows}))
+    compared = adaptive is not None and adaptive.status == "ok" and adaptive.max_pos_mm > 0
+    if compared:
         log.info(
-            "networks vs model along the run: |g_hat - gx|/|gx| mean %.3f (max %.3f), |M_hat - Mx|/|Mx| mean "
-            "%.3f (max %.3f), |(g_hat + tau_hat) - (gx + tau_x)|/|gx + tau_x| mean %.3f",
-            e["g_rel_mean"],
-            e["g_rel_max"],
-            e["M_rel_mean"],
-            e["M_rel_max"],
-            e["g_plus_tau_rel_mean"],
+            "frozen / adaptive max |e_pos|: %.2f (%.2f mm / %.2f mm)",
+            m.max_pos_mm / adaptive.max_pos_mm,
+            m.max_pos_mm,
+            adaptive.max_pos_mm,
         )
+    for name, metrics in (("", m), ("adaptive run: ", adaptive)):
+        if metrics is None:
+            continue
+        if metrics.status != "ok":
+            log.error("%srun %s: %s", name, metrics.status, metrics.message)
+        for warning in metrics.warnings:
+            log.warning("%sWARNING: %s", name, warning)
+        if metrics.model_error:
+            _model_line("frozen run: " if (beside and not name) else name, metrics.model_error)
     metrics = {
         "checkpoint": str(ckpt_path),
         "adapt": not args.no_adapt,
         "metrics": m.to_dict(),
         "config": config_to_dict(cfg),
     }
+    if adaptive is not None:
+        metrics["adaptive_metrics"] = adaptive.to_dict()
+        metrics["frozen_over_adaptive"] = m.max_pos_mm / adaptive.max_pos_mm if compared else None
+    if ckpt.get("identification"):
+        metrics["identification"] = ckpt["identification"]
     atomic_write_json(out / "metrics.json", metrics)
     if json_path is not None:
         atomic_write_json(json_path, metrics)
-    figures = save_run_figures(rec, out, f"{cfg.name}, measured run")
+    figures = save_run_figures(rec, out, f"{cfg.name}, measured run" + (" (frozen weights)" if args.no_adapt else ""))
     log.info("wrote %s and %s in %s", out / "metrics.json", ", ".join(p.name for p in figures), out)
-    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED
+    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED  # the comparison run's divergence is logged above
+
+
+# --- identify -----------------------------------------------------------------------------------
+def cmd_identify(args) -> int:
+    from ._io import atomic_write_json, ensure_file_target
+    from .checkpoint import load_checkpoint
+    from .errors import DivergenceError
+    from .identify import identify
+
+    ckpt_path = Path(args.checkpoint)
+    out = ensure_file_target(args.out or ckpt_path.parent / "identified.pt", "--out checkpoint")
+    json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    if json_path is not None and json_path.resolve() in (out.resolve(), ckpt_path.resolve()):
+        raise ConfigError(
+            f"--json {json_path}: would replace {'--out' if json_path.resolve() == out.resolve() else '--checkpoint'}"
+        )
+    if args.robot is not None:
+        robot = load_checkpoint(ckpt_path).get("robot")
+        if args.robot != robot:
+            raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {robot}")
+    bar = _Bar(False, 1e-3)
+
+    def ready(cfg) -> None:  # everything is checked: from here Ctrl-C stops cleanly, writing nothing
+        bar.enabled, bar.dt = cfg.logging.progress and not args.quiet, cfg.plant.control_period
+        _compile_note(cfg)
+        _graceful_interrupts(args)
+
+    try:
+        result = identify(
+            ckpt_path,
+            out,
+            paths=args.paths,
+            overrides=args.set,
+            progress_factory=lambda shape, i, n: bar.factory(f"identify {shape}")(i, n),
+            on_ready=ready,
+        )
+    except KeyboardInterrupt:
+        bar.close()
+        log.error("interrupted; nothing written (%s is unchanged)", out)
+        return EXIT_INTERRUPTED
+    except DivergenceError as exc:
+        bar.close()
+        log.error("%s", exc)
+        return EXIT_DIVERGED
+    finally:
+        bar.close()
+    if json_path is not None:
+        atomic_write_json(json_path, result.summary())
+    log.info(
+        "wrote %s in %.0f s wall; evaluate it frozen with: nnosc eval --checkpoint %s --no-adapt",
+        out,
+        result.wall_seconds,
+        out,
+    )
+    return EXIT_OK
 
 
 # --- compare ------------------------------------------------------------------------------------
@@ -433,6 +522,17 @@ def cmd_tune(args) -> int:
     return EXIT_OK if result.completed else EXIT_DIVERGED
 
 
+def _paths(text: str) -> list[str]:
+    shapes = [p.strip() for p in text.split(",")]
+    bad = [p for p in shapes if p not in options(TrajectoryShape)]
+    if bad or not shapes:
+        raise argparse.ArgumentTypeError(
+            f"{bad[0] if bad else text!r} is not a trajectory shape (one or more of "
+            f"{', '.join(options(TrajectoryShape))}, comma-separated)"
+        )
+    return shapes
+
+
 def _non_negative_float(text: str) -> float:
     import math
 
@@ -519,9 +619,33 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", parents=[common], help="measured run with saved weights; metrics and figures")
     e.add_argument("--checkpoint", required=True, help="a checkpoint written by nnosc train")
     e.add_argument("--out", help="output folder (default: <checkpoint folder>/eval)")
-    e.add_argument("--no-adapt", action="store_true", help="freeze the weights during the run")
+    e.add_argument(
+        "--no-adapt",
+        action="store_true",
+        help="freeze the weights during the run (an adaptive run of the same weights is reported beside it)",
+    )
     e.add_argument("--json", help="also write the metrics to this JSON file")
     e.set_defaults(func=cmd_eval)
+
+    d = sub.add_parser(
+        "identify",
+        parents=[common],
+        help="refit the ghat_x and tauhat_x output layers after warm-up, so frozen weights hold a model",
+        description="Run logged runs (adaptation on) from a checkpoint on each path, refit the output layers of "
+        "the gravity and friction networks by ridge least squares (identify.* keys of the config) and write a "
+        "new checkpoint; evaluate it with nnosc eval --no-adapt.",
+    )
+    d.add_argument("--checkpoint", required=True, help="a checkpoint of nnosc train (or of nnosc identify)")
+    d.add_argument("--out", help="the new checkpoint (default: <checkpoint folder>/identified.pt)")
+    d.add_argument(
+        "--paths",
+        type=_paths,
+        metavar="SHAPE[,SHAPE...]",
+        help=f"trajectories of the logged runs, from {', '.join(options(TrajectoryShape))} "
+        "(default: the config's identify.paths, circle,figure_eight,sweep)",
+    )
+    d.add_argument("--json", help="also write the fit report and the logged runs' metrics to this JSON file")
+    d.set_defaults(func=cmd_identify)
 
     c = sub.add_parser("compare", parents=[common], help="Table 1: all three controllers beside the paper")
     c.add_argument("--passes", type=_positive_int, help="warm-up passes (default 5)")
@@ -601,7 +725,7 @@ def _configure_logging(verbose: bool) -> None:
     root.propagate = False
 
 
-_STARTUP_COMMANDS = ("train", "eval", "compare", "tune")
+_STARTUP_COMMANDS = ("train", "eval", "identify", "compare", "tune")
 
 
 class _Interrupts:

@@ -76,6 +76,7 @@ __all__ = [
     "TrajectoryConfig",
     "WarmupConfig",
     "LoggingConfig",
+    "IdentifyConfig",
     "RunConfig",
     "ExperimentConfig",
     "load_config",
@@ -285,6 +286,29 @@ class RunConfig:
 
 
 @dataclass
+class IdentifyConfig:
+    """``nnosc identify``: logged runs (adaptation on) on ``paths`` of ``seconds`` each, then a ridge
+    least-squares refit of the ĝx and τ̂x output layers on new hidden features (see
+    :mod:`torch_nnosc.identify`): a causal low-pass of ``cutoff_hz`` on both sides of the
+    regression, the first ``drop_seconds`` of each run dropped, every ``decimate``-th row kept,
+    ``ridge`` on unit-RMS columns, rows forcing τ̂x(q, 0) = 0 weighted by ``constraint_weight``;
+    V_g ~ N(0, ``g_init_scale``²), V_τ one sigmoid of each q̂̇_j of gain ``sign_gain`` (the rest
+    ~ N(0, ``tau_init_scale``²)), drawn with ``seed``."""
+
+    paths: list[TrajectoryShape] = field(default_factory=lambda: ["circle", "figure_eight", "sweep"])
+    seconds: float = 60.0
+    cutoff_hz: float = 10.0
+    drop_seconds: float = 2.0
+    decimate: int = 10
+    ridge: float = 1.0e-2
+    constraint_weight: float = 1.0
+    g_init_scale: float = 1.0
+    tau_init_scale: float = 0.5
+    sign_gain: float = 80.0
+    seed: int = 0
+
+
+@dataclass
 class ExperimentConfig:
     """One experiment: a robot, a controller with its networks, the plant, the trajectory and the warm-up."""
 
@@ -297,6 +321,7 @@ class ExperimentConfig:
     warmup: WarmupConfig = field(default_factory=WarmupConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
 
     def validate(self, source: str = "<config>") -> ExperimentConfig:
         _validate(self, source)
@@ -790,6 +815,21 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
         )
     if w.seconds > 1e6:
         raise _fail(source, "warmup.seconds", f"must be <= 1e6 s, got {w.seconds:g}")
+    ident = cfg.identify
+    if not ident.paths or len(set(ident.paths)) != len(ident.paths):
+        raise _fail(source, "identify.paths", f"needs one or more distinct trajectory shapes, got {ident.paths}")
+    for key in ("seconds", "cutoff_hz", "g_init_scale", "tau_init_scale", "sign_gain"):
+        _positive(source, f"identify.{key}", getattr(ident, key))
+    for key in ("drop_seconds", "ridge", "constraint_weight"):
+        _positive(source, f"identify.{key}", getattr(ident, key), allow_zero=True)
+    if ident.seconds > 1e5:
+        raise _fail(source, "identify.seconds", f"must be <= 1e5 s per logged run, got {ident.seconds:g}")
+    if ident.drop_seconds >= ident.seconds:
+        raise _fail(source, "identify.drop_seconds", f"{ident.drop_seconds:g} s leaves nothing of {ident.seconds:g} s")
+    if ident.cutoff_hz >= 0.5 / p.control_period:
+        raise _fail(source, "identify.cutoff_hz", f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz")
+    _at_least(source, "identify.decimate", ident.decimate, 1, 10_000)
+    _at_least(source, "identify.seed", ident.seed, 0)
     _at_least(source, "logging.stride", lg.stride, 1)
     _at_least(source, "logging.model_stride", lg.model_stride, 0)
     _at_least(source, "run.batch_size", r.batch_size, 1, _MAX_BATCH)

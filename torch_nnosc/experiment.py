@@ -154,6 +154,7 @@ def closed_loop_run(
     divergence_bound_m: float = 0.1,
     progress: Callable[[int, int, float], None] | None = None,
     progress_every: int = 200,
+    on_step: Callable[[int, torch.Tensor], None] | None = None,
 ) -> RunRecord:
     """Run ``controller`` on ``plant`` along ``trajectory`` for ``seconds`` from ``q0`` at rest.
 
@@ -164,6 +165,8 @@ def closed_loop_run(
         model_stride: compare the networks' ĝx, M̂x with the model every ``model_stride`` steps (0: off).
         divergence_bound_m: a robot whose ‖e_pos‖ exceeds it is marked diverged.
         progress: ``progress(steps_done, steps_total, current ‖e_pos‖ [mm])`` every ``progress_every`` steps.
+        on_step: ``on_step(k, q_measured)`` after step ``k``'s control and plant step, with the reading
+            the controller was given (a recorder: it may read ``controller.last`` and the plant's torques).
     """
     logger = logger or NullLogger()
     dt = plant.control_period
@@ -286,6 +289,7 @@ def closed_loop_run(
                 if (diverged_at < n).all():
                     status, done = "diverged", k
                     break
+            q_in = q
             try:
                 q = plant.step(tau)
             except NNOSCError as exc:
@@ -323,6 +327,8 @@ def closed_loop_run(
                 M_rel[jm] = ((Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)).numpy()
                 both = terms.gx + terms.tau_x
                 gt_rel[jm] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).numpy()
+            if on_step is not None:
+                on_step(k, q_in)
             if progress is not None and (k % progress_every == 0 or k == n - 1):
                 progress(k + 1, n, float(np.nanmax(err)) * 1e3)
     finally:
@@ -450,7 +456,12 @@ class Experiment:
         self.steps_per_pass = int(round(cfg.warmup.seconds / cfg.plant.control_period))
 
     def run(
-        self, seconds: float | None = None, logger: RunLogger | None = None, step_offset: int = 0, progress=None
+        self,
+        seconds: float | None = None,
+        logger: RunLogger | None = None,
+        step_offset: int = 0,
+        progress=None,
+        on_step: Callable[[int, torch.Tensor], None] | None = None,
     ) -> RunRecord:
         """One run from the start pose at rest (weights carried over from earlier runs)."""
         lg = self.cfg.logging
@@ -466,6 +477,7 @@ class Experiment:
             model_stride=lg.model_stride,
             divergence_bound_m=self.cfg.run.divergence_bound_m,
             progress=progress,
+            on_step=on_step,
         )
 
     def warmup(
@@ -595,10 +607,8 @@ def format_table1(result: dict) -> str:
         flag = "" if r["status"] == "ok" else " (diverged)"
         if not flag and (r.get("measured") or {}).get("warnings"):
             flag = f" (saturated {100 * r['measured']['saturation_fraction']:.0f} %)"
-        row = (
-            f"| {LABELS.get(kind, name)}{flag} | {r['max_pos_mm']:.2f} | {r['max_ori_deg']:.3f} | "
-            f"{r['rms_pos_mm']:.2f} | {ref} |"
-        )
+        label = LABELS.get(kind, name) + (f", {r['label']}" if r.get("label") else "")
+        row = f"| {label}{flag} | {r['max_pos_mm']:.2f} | {r['max_ori_deg']:.3f} | {r['rms_pos_mm']:.2f} | {ref} |"
         if with_payload:
             p = r.get("payload") or {}
             rec = p.get("recovery_s")

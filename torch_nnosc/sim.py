@@ -553,6 +553,10 @@ class Plant:
         """Copy the last step's commanded torques (before saturation) into a ``(B, n)`` array."""
         out[...] = self._tau
 
+    def applied_torque_into(self, out: np.ndarray) -> None:
+        """Copy the last step's applied torques (after saturation) into a ``(B, n)`` array."""
+        out[...] = self._ctrl
+
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.array(a)).to(dtype=self.dtype, device=self.device)
 

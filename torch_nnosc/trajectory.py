@@ -1,4 +1,5 @@
-"""Desired task-space trajectories: the paper's circle, a figure-eight and a point-to-point move.
+"""Desired task-space trajectories: the paper's circle, a figure-eight, a point-to-point move and a
+point-to-point sweep through a box of the workspace.
 
 Every trajectory starts at rest at its start pose: ``xd(0) = x_start``, ``ẋd(0) = ẍd(0) = 0``,
 with a smooth speed ramp (a quintic smoothstep of the path speed over ``ramp`` seconds), so the
@@ -29,6 +30,7 @@ __all__ = [
     "Circle",
     "FigureEight",
     "PointToPoint",
+    "Sweep",
     "validate_trajectory",
     "make_trajectory",
     "ValidatedPath",
@@ -157,6 +159,44 @@ class PointToPoint(Trajectory):
         )
 
 
+class Sweep(Trajectory):
+    """Point-to-point sweep: rest-to-rest quintic moves along the eight corners of a cube of edge
+    ``2 · size`` [m] (the circle's diameter; one corner is the start point, the cube extends to −x,
+    +y and −z of it), one edge per ``period / 2`` [s], back to the start after ``4 · period``.
+
+    It moves along the three axes, both ways, and stops at every corner, so the arm is seen at
+    rest (gravity alone) and moving, at poses a planar path never reaches: a path for
+    identification runs (:mod:`torch_nnosc.identify`)."""
+
+    # a Gray-code walk: each move changes one coordinate (unit cube, z downwards from the start)
+    CORNERS = ((0, 0, 0), (-1, 0, 0), (-1, 1, 0), (0, 1, 0), (0, 1, -1), (-1, 1, -1), (-1, 0, -1), (0, 0, -1))
+
+    def __init__(self, start_p, start_R, size: float = 0.075, period: float = 2.0):
+        super().__init__(start_p, start_R, period=4 * period, ramp=0.0)
+        self.size = finite_number(size, "sweep size", error=ConfigError)
+        self.segment = finite_number(period, "sweep period", error=ConfigError) / 2
+        self._corners = torch.tensor(self.CORNERS, dtype=torch.float64) * (2 * self.size)
+
+    def sample(self, t) -> TaskTarget:
+        t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
+        n = len(self.CORNERS)
+        k = torch.floor(t.clamp(min=0.0) / self.segment)
+        tau = t.clamp(min=0.0) / self.segment - k
+        i = k.long() % n
+        a, b = self._corners[i], self._corners[(i + 1) % n]
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        sd = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.segment
+        sdd = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.segment**2
+        d = b - a
+        zeros = torch.zeros(len(t), 3, dtype=t.dtype)
+        return TaskTarget(
+            self.start_p + a + s[:, None] * d,
+            self.start_R.expand(len(t), 3, 3).clone(),
+            torch.cat([sd[:, None] * d, zeros], -1),
+            torch.cat([sdd[:, None] * d, zeros], -1),
+        )
+
+
 def make_trajectory(
     shape: TrajectoryShape,
     start_p,
@@ -168,12 +208,14 @@ def make_trajectory(
     ramp: float = 1.0,
     displacement=(0.1, 0.0, 0.0),
 ) -> Trajectory:
-    """Build a trajectory by name: ``"circle"``, ``"figure_eight"`` or ``"point_to_point"``."""
+    """Build a trajectory by name: ``"circle"``, ``"figure_eight"``, ``"point_to_point"`` or ``"sweep"``."""
     check_choice(shape, TrajectoryShape, "trajectory shape", ConfigError)
     if shape == "circle":
         return Circle(start_p, start_R, radius=size, period=period, plane=plane, ramp=ramp)
     if shape == "figure_eight":
         return FigureEight(start_p, start_R, size=size, period=period, plane=plane, ramp=ramp)
+    if shape == "sweep":
+        return Sweep(start_p, start_R, size=size, period=period)
     return PointToPoint(start_p, start_R, displacement=displacement, duration=period)
 
 

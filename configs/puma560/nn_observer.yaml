@@ -79,9 +79,9 @@ plant:
   threads: null                # MuJoCo batch threads (null: 1 below 64 robots, else all CPUs)
 
 trajectory:
-  shape: circle                # circle | figure_eight | point_to_point
-  size: 0.075                  # circle radius / figure-eight size [m]
-  period: 2.0                  # [s] (duration for point_to_point)
+  shape: circle                # circle | figure_eight | point_to_point | sweep
+  size: 0.075                  # circle radius / figure-eight size / half the sweep's cube edge [m]
+  period: 2.0                  # [s] (duration for point_to_point; sweep: one edge per period/2)
   plane: xy                    # xy (horizontal) | xz | yz
   ramp: 1.0                    # [s] smooth speed ramp from rest
   center_offset: [0.0, 0.0, 0.0]   # [m] moves the start point (and the path) from the home pose
@@ -105,3 +105,16 @@ run:
   divergence_bound_m: 0.1      # stop a robot whose position error exceeds this [m]
   stability_policy: raise      # forward-Euler products >= 1: raise | warn | ignore
   threads: 1                   # torch CPU threads (small tensors: 1 is fastest)
+
+identify:                      # nnosc identify: logged runs, then a least-squares refit of ĝx and τ̂x
+  paths: [circle, figure_eight, sweep]   # trajectories of the logged runs (adaptation on)
+  seconds: 60.0                # length of each logged run [s]
+  cutoff_hz: 10.0              # causal first-order low-pass on both sides of the regression
+  drop_seconds: 2.0            # dropped at the start of each run (filter start, speed ramp)
+  decimate: 10                 # keep every 10th row (the low-pass leaves ~10 Hz)
+  ridge: 0.01                  # λ on unit-RMS columns (1 % of each column's power)
+  constraint_weight: 1.0       # weight of the rows forcing τ̂x(q, 0) = 0 (gravity vs. constant friction)
+  g_init_scale: 1.0            # new V_g ~ N(0, s²)
+  tau_init_scale: 0.5          # new V_τ's random nodes ~ N(0, s²)
+  sign_gain: 80.0              # V_τ: one sigmoid of each q̂̇_j with this gain (a smooth Coulomb sign)
+  seed: 0                      # generator of the new V's
