@@ -302,3 +302,21 @@ def test_identify_is_deterministic(warm):
     for t in ("g", "tau"):
         assert torch.equal(a.controller.networks.nets[t].W, b.controller.networks.nets[t].W)
     assert copy.deepcopy(a.fit.to_dict()) == b.fit.to_dict()
+
+
+@pytest.mark.parametrize("args", [["--robot", "panda"], ["--config", "nn_filtered"]], ids=["panda", "nn_filtered"])
+def test_identify_on_a_redundant_arm_and_on_the_filtered_controller(args, tmp_path):
+    """7 joints (J⁺ᵀτ as the target, seven sign nodes) and the filtered controller (B̂x sees x̂̇)."""
+    from conftest import run_nnosc
+
+    sets = [x for kv in FAST for x in ("--set", kv)]
+    result = run_nnosc("train", *args, "--out", tmp_path / "run", "--quiet", *sets, "--set", "warmup.passes=1")
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "identified.pt"
+    res = ident.identify(tmp_path / "run" / "last.pt", out, overrides=["identify.decimate=1"], report=None)
+    n = res.controller.n_dof
+    V_tau = res.controller.networks.nets["tau"].V[0]
+    assert V_tau.shape == (1 + 3 * n, 10) and int((V_tau[:, :n] != 0).sum()) == n  # one sign node per joint
+    assert np.isfinite(res.fit.residual_rel).all() and res.fit.rows > 0
+    controller, _, cfg = load_controller(out, adapt=False)
+    assert cfg.controller.type == res.config.controller.type and controller.robot.name == res.controller.robot.name
