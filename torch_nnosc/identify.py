@@ -2,15 +2,15 @@
 
 The Lyapunov laws (71)-(78) drive the tracking error to zero; what they leave in the weights is an
 integrator's state, not a model of the arm: with adaptation off, warm-up weights track the circle
-~10× worse than adaptive ones. The task-space dynamics (eq. 7) say what a model must satisfy,
+~10× worse than adaptive ones. The task-space dynamics (eqs. 1-5) say what a model must satisfy,
 
-    Mx(q) ẍ + Bx(q, q̇) ẋ + gx(q) + τx(q̇) = F,        F = J⁺ᵀ τ_applied             (7)
+    Mx(q) ẍ + Bx(q, q̇) ẋ + gx(q) + τx(q̇) = F,        F = J⁻ᵀ τ_applied             (1)
 
 and the outputs of the ĝx and τ̂x networks (eqs. 38-40) are *linear* in their output layers
 ``W_g``, ``W_τ``. So after the warm-up, this module runs logged passes (adaptation on, so the
 arm tracks well on every path) and refits those two output layers by batch least squares on
 everything the controller saw — joint readings, its velocity estimates and the torques applied —
-keeping the warm-up's M̂x and B̂x. What makes the refit work (each measured, see the README):
+keeping the warm-up's M̂x and B̂x. What makes the refit work (see the README for the figures):
 
 - **new hidden features.** From zero initial weights every hidden node of a network stays
   identical (rank-1 features, :mod:`torch_nnosc.networks`), so the refit draws new V's: V_g from
@@ -21,8 +21,8 @@ keeping the warm-up's M̂x and B̂x. What makes the refit work (each measured, s
   (and ẍ's noise) is filtered out; the first seconds of every pass (filter start, speed ramp) are
   dropped.
 - **the target** ``y = J⁺ᵀ τ_applied − M̂x(q) ẍ − B̂x(q, ẋ0) ẋ`` with the warm-up's M̂x, B̂x, ẋ the
-  controller's estimate x̂̇ and ẍ its backward difference. Refitting M̂x and B̂x too makes the frozen
-  model worse (B̂x's weights blow up): they are kept.
+  controller's estimate x̂̇ and ẍ its backward difference (J⁺ = J⁻¹ on a square arm). Refitting
+  M̂x and B̂x too made the frozen model worse in earlier trials (B̂x's weights blew up): they are kept.
 - **ridge** λ on unit-RMS columns (λ = 1e-2 is 1 % of each column's power), and **constraint
   rows** ``τ̂x(q, 0) = 0`` at the logged poses: without them gravity and the constant part of
   friction are the same direction of the regression and mix.
