@@ -206,8 +206,9 @@ def cmd_train(args) -> int:
             )
             return
         rng_state = exp.plant.rng_state()
-        save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+        # last.pt first: whenever any checkpoint of this pass exists, last.pt (what --resume reads) holds it
         save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+        save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
 
     try:
         _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
