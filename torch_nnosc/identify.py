@@ -35,7 +35,6 @@ its ``identification`` entry. Bad conditioning is reported (``FitReport.warnings
 from __future__ import annotations
 
 import copy
-import dataclasses
 import logging
 import math
 import os
@@ -55,6 +54,7 @@ from .checkpoint import load_controller, save_checkpoint
 from .config import ExperimentConfig, IdentifyConfig, config_from_dict, config_to_dict
 from .errors import CheckpointError, ConfigError, DivergenceError, NonFiniteError, OutputError, ShapeError
 from .experiment import Experiment, RunMetrics
+from .networks import joint_features
 
 __all__ = [
     "IdentificationLog",
@@ -179,10 +179,6 @@ def _hidden(z: torch.Tensor, V: torch.Tensor, slope: float) -> torch.Tensor:
     return torch.sigmoid(slope * (z @ V))
 
 
-def _joint_features(q: torch.Tensor) -> torch.Tensor:
-    return torch.cat([torch.ones_like(q[..., :1]), torch.sin(q), torch.cos(q)], dim=-1)
-
-
 def regression_rows(
     logs: list[IdentificationLog],
     kept: dict[str, torch.Tensor],
@@ -220,7 +216,7 @@ def regression_rows(
             return torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1))).to(dtype)  # (B, N, ...)
 
         q, qd, xd, x0d, J, tau = t(lg.q), t(lg.qhat_dot), t(lg.xhat_dot), t(lg.x0_dot), t(lg.J), t(lg.tau)
-        zq = _joint_features(q)
+        zq = joint_features(q)
         z_tau = torch.cat([zq, qd / joint_velocity_scale], dim=-1)
         z_B = torch.cat([zq, x0d / task_velocity_scale], dim=-1)
         M = torch.einsum("bnk,bkij->bnij", _hidden(zq, kept["V_M"], slope), kept["W_M"])  # (B, N, 6, 6)
@@ -516,18 +512,5 @@ def save_identified(out: str | os.PathLike, result: IdentifyResult, source_ckpt:
         int(source_ckpt.get("passes") or source_ckpt["pass_index"] + 1),
         list(source_ckpt.get("metrics") or []),
         source_ckpt.get("plant_rng"),
-        identification=_plain(ident),
+        identification=ident,  # plain data: RunMetrics.to_dict, FitReport.to_dict, config_to_dict
     )
-
-
-def _plain(value):
-    """Floats, ints, strings, lists and dicts only (``weights_only`` loads nothing else)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return _plain(dataclasses.asdict(value))
-    return value

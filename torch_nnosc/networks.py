@@ -69,8 +69,8 @@ def network_forward(W: torch.Tensor, V: torch.Tensor, z: torch.Tensor, slope: fl
 
 
 def joint_features(q: torch.Tensor) -> torch.Tensor:
-    """``[1, sin q, cos q]``: ``q (B, n) [rad] -> (B, 1 + 2n)``."""
-    return torch.cat([torch.ones_like(q[:, :1]), torch.sin(q), torch.cos(q)], dim=-1)
+    """``[1, sin q, cos q]``: ``q (..., n) [rad] -> (..., 1 + 2n)`` (a step's ``(B, n)``, a log's ``(B, N, n)``)."""
+    return torch.cat([torch.ones_like(q[..., :1]), torch.sin(q), torch.cos(q)], dim=-1)
 
 
 def network_inputs(

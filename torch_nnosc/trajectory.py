@@ -54,6 +54,14 @@ def _smooth_phase(t: torch.Tensor, ramp: float):
     return s, sd, sdd
 
 
+def _quintic(tau: torch.Tensor, duration: float):
+    """Rest-to-rest quintic ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` over ``duration`` [s] and its time derivatives."""
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    sd = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
+    sdd = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration**2
+    return s, sd, sdd
+
+
 class Trajectory:
     """Base class: a path ``c(φ)`` relative to the start point, timed by a smooth ramp."""
 
@@ -92,12 +100,13 @@ class Trajectory:
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         phi, phid, phidd = self._phase(t)
         c, dc, ddc = self._offset(phi)
-        p = self.start_p + c
-        v = dc * phid[:, None]
-        a = ddc * (phid**2)[:, None] + dc * phidd[:, None]
+        return self._target(self.start_p + c, dc * phid[:, None], ddc * (phid**2)[:, None] + dc * phidd[:, None])
+
+    def _target(self, p: torch.Tensor, v: torch.Tensor, a: torch.Tensor) -> TaskTarget:
+        """Positions, velocities, accelerations ``(T, 3)`` at the constant start orientation."""
         zeros = torch.zeros_like(v)
         return TaskTarget(
-            p, self.start_R.expand(len(t), 3, 3).clone(), torch.cat([v, zeros], -1), torch.cat([a, zeros], -1)
+            p, self.start_R.expand(len(p), 3, 3).clone(), torch.cat([v, zeros], -1), torch.cat([a, zeros], -1)
         )
 
 
@@ -146,17 +155,9 @@ class PointToPoint(Trajectory):
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         tau = (t / self.period).clamp(0.0, 1.0)
         moving = ((t > 0) & (t < self.period)).to(t.dtype)
-        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        sd = moving * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.period
-        sdd = moving * (60 * tau - 180 * tau**2 + 120 * tau**3) / self.period**2
+        s, sd, sdd = _quintic(tau, self.period)
         d = self.displacement
-        zeros = torch.zeros(len(t), 3, dtype=t.dtype)
-        return TaskTarget(
-            self.start_p + s[:, None] * d,
-            self.start_R.expand(len(t), 3, 3).clone(),
-            torch.cat([sd[:, None] * d, zeros], -1),
-            torch.cat([sdd[:, None] * d, zeros], -1),
-        )
+        return self._target(self.start_p + s[:, None] * d, (moving * sd)[:, None] * d, (moving * sdd)[:, None] * d)
 
 
 class Sweep(Trajectory):
@@ -184,17 +185,9 @@ class Sweep(Trajectory):
         tau = t.clamp(min=0.0) / self.segment - k
         i = k.long() % n
         a, b = self._corners[i], self._corners[(i + 1) % n]
-        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        sd = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.segment
-        sdd = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.segment**2
+        s, sd, sdd = _quintic(tau, self.segment)
         d = b - a
-        zeros = torch.zeros(len(t), 3, dtype=t.dtype)
-        return TaskTarget(
-            self.start_p + a + s[:, None] * d,
-            self.start_R.expand(len(t), 3, 3).clone(),
-            torch.cat([sd[:, None] * d, zeros], -1),
-            torch.cat([sdd[:, None] * d, zeros], -1),
-        )
+        return self._target(self.start_p + a + s[:, None] * d, sd[:, None] * d, sdd[:, None] * d)
 
 
 def make_trajectory(
