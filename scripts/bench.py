@@ -9,7 +9,8 @@ Sections (``--only`` picks some):
   encoder quantisation) against the same substeps of bare ``mj_step`` on the same model.
 * ``loop``: ``closed_loop_wall_per_sim_s``, the closed loop as ``nnosc train`` runs it (plant,
   compiled observer controller, recording), wall seconds per simulated second.
-* ``batch``: ``robot_steps_per_s`` of that closed loop for B = 1 … 4096, float64 and float32.
+* ``batch``: ``robot_steps_per_s`` of that closed loop for B = 1 … 4096, float64 and float32, with
+  the wall time per step spent in the controller, in the plant and in the rest of the loop.
 * ``ops``: arithmetic operations per control cycle of the four networks (paper section 7).
 
 The ratios ``observer_step_us / anchor_osc_step_us`` and ``plant_step_us / bare_mj_step_us`` are
@@ -223,8 +224,24 @@ def section_plant(robot: str) -> dict:
 
 
 # --- closed loop ----------------------------------------------------------------------------------
-def closed_loop(robot: str, batch: int, dtype: str, seconds: float, compile: bool) -> tuple[float, float]:
-    """Wall seconds per simulated second and robot-steps per second of the recorded closed loop."""
+def _timed(obj, name: str, total: list[float]) -> None:
+    """Wrap ``obj.name`` (an instance attribute shadowing the method) to add its wall time to ``total[0]``."""
+    method = getattr(obj, name)
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = method(*args)
+        total[0] += time.perf_counter() - t0
+        return out
+
+    setattr(obj, name, timed)
+
+
+def closed_loop(
+    robot: str, batch: int, dtype: str, seconds: float, compile: bool, split: dict | None = None
+) -> tuple[float, float]:
+    """Wall seconds per simulated second and robot-steps per second of the recorded closed loop;
+    with ``split``, also the mean wall time per step of the controller and of the plant [ms]."""
     cfg = load_config(
         "nn_observer",
         [
@@ -237,11 +254,18 @@ def closed_loop(robot: str, batch: int, dtype: str, seconds: float, compile: boo
     )
     exp = Experiment(cfg)
     exp.run(seconds=0.01)  # compile / load the kernel outside the timing
+    controller_s, plant_s = [0.0], [0.0]
+    if split is not None:
+        _timed(exp.controller, "step_tensor", controller_s)
+        _timed(exp.plant, "step", plant_s)
     t0 = time.perf_counter()
     rec = exp.run(seconds=seconds)
     wall = time.perf_counter() - t0
     sim = rec.metrics.seconds
     steps = sim / cfg.plant.control_period
+    if split is not None:
+        split.update(controller_ms=controller_s[0] / steps * 1e3, plant_ms=plant_s[0] / steps * 1e3)
+        split["rest_ms"] = wall / steps * 1e3 - split["controller_ms"] - split["plant_ms"]
     return wall / sim, batch * steps / wall
 
 
@@ -261,10 +285,13 @@ def section_batch(robot: str, batches: list[int], compile: bool) -> dict:
         for B in batches:
             seconds = min(2.0, max(0.05, 200.0 / B))  # about 200 s of robot time per point
             use_compile = compile  # one kernel per batch size (compiled once, then cached)
-            _, rate = closed_loop(robot, B, dtype, seconds, use_compile)
-            rows[str(B)] = {"robot_steps_per_s": rate, "seconds": seconds, "compiled": use_compile}
+            split: dict = {}
+            _, rate = closed_loop(robot, B, dtype, seconds, use_compile, split)
+            rows[str(B)] = {"robot_steps_per_s": rate, "seconds": seconds, "compiled": use_compile, **split}
             print(
-                f"  B = {B:>5} {dtype}: {rate:12,.0f} robot-steps/s ({'compiled' if use_compile else 'eager'})",
+                f"  B = {B:>5} {dtype}: {rate:12,.0f} robot-steps/s ({'compiled' if use_compile else 'eager'}); "
+                f"per step: controller {split['controller_ms']:.2f} ms, plant {split['plant_ms']:.2f} ms, "
+                f"recording and loop {split['rest_ms']:.2f} ms",
                 flush=True,
             )
         out[dtype] = rows

@@ -20,7 +20,7 @@ LAYERS = [
     {"__init__", "_checks", "_io", "errors", "choices", "targets", "specs", "linalg", "friction"},  # helpers, types
     {"robot"},
     {"kinematics", "dynamics", "ik", "sim"},
-    {"networks", "laws", "observer", "filters", "trajectory", "stability", "_kernel"},
+    {"networks", "laws", "observer", "filters", "trajectory", "stability", "_kernel", "_decompositions"},
     {"controllers"},
     {"config", "build", "checkpoint"},
     {"experiment", "logger", "plots", "tune", "identify"},

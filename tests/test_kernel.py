@@ -11,6 +11,7 @@ from torch_nnosc._kernel import Kernel
 from torch_nnosc.build import build_controller, build_plant, build_trajectory
 from torch_nnosc.config import load_config
 from torch_nnosc.controllers import NNObserverController
+from torch_nnosc.errors import NonFiniteError
 from torch_nnosc.kinematics import Kinematics
 from torch_nnosc.targets import TaskTarget
 
@@ -47,6 +48,43 @@ def test_compiled_controller_gives_the_eager_torques_over_two_seconds():
     for key, value in eager.state_dict().items():
         torch.testing.assert_close(compiled.state_dict()[key], value, rtol=1e-9, atol=1e-9, msg=key)
     torch.testing.assert_close(compiled.last["s"], eager.last["s"], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_compiled_step_flags_non_finite_readings_and_outputs_like_the_eager_one(home_q):
+    """The compiled kernel's finiteness check (a sum of x·0 per row) catches NaN and ±inf in the
+    reading and a step whose weights turn non-finite, with the eager step's error, and leaves the
+    state as it was. Same configuration as the test above: its cached kernel is reused."""
+    cfg = load_config("nn_observer")
+    compiled = build_controller(cfg)
+    eager_cfg = copy.deepcopy(cfg)
+    eager_cfg.controller.compile = False
+    eager = build_controller(eager_cfg)
+    p, R = Kinematics().forward_kinematics(home_q)
+    z = torch.zeros(1, 6, dtype=torch.float64)
+    target = TaskTarget(p, R, z, z)
+    for c in (compiled, eager):
+        c(home_q.clone(), target)
+    assert compiled.compiled
+    before = {k: v.clone() for k, v in compiled.state_dict().items()}
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        q = home_q.clone()
+        q[2] = bad
+        messages = []
+        for c in (compiled, eager):
+            with pytest.raises(NonFiniteError, match="q_measured: non-finite") as info:
+                c(q, target)
+            messages.append(str(info.value))
+        assert messages[0] == messages[1]
+    for c in (compiled, eager):
+        with torch.no_grad():
+            c.networks.nets["g"].V[0, 4, 7] = float("inf")  # σ of one node is finite, its V̇ is not
+        with pytest.raises(NonFiniteError, match="produced non-finite torques or state"):
+            c(home_q.clone(), target)
+    after = compiled.state_dict()
+    for key, value in before.items():
+        if key != "networks.nets.g.V":
+            assert torch.equal(after[key], value), key
 
 
 class _Unexportable(nn.Module):

@@ -4,9 +4,12 @@ A control step at B = 1 is a few hundred tiny tensor operations: its cost is per
 overhead, not arithmetic. ``torch.compile`` removes most of it but keeps Python on the call path
 (guards, a Python wrapper around the generated kernels). :class:`Kernel` instead exports the step
 once (``torch.export``), compiles it with AOTInductor into a shared library and calls that
-library directly: one C++ call per control step. The library depends on the step's static
+library directly: one C++ call per control step. Before compilation the exported program's
+batched matrix products and Cholesky factorisations are decomposed into tensor arithmetic
+(:mod:`torch_nnosc._decompositions`), so the whole step becomes one generated function with no
+library call in it. The library depends on the step's static
 configuration and constants (robot, batch size, dtype, device, network size, bound mode, ...),
-all of which go into its cache key; it is cached on disk (``$TORCH_NNOSC_CACHE``, default
+all of which go into its cache key with the torch thread count; it is cached on disk (``$TORCH_NNOSC_CACHE``, default
 ``~/.cache/torch_nnosc``), so only the first run of a configuration pays the compilation
 (about 20-40 s on a laptop-class CPU).
 
@@ -31,6 +34,7 @@ import torch
 from torch import nn
 
 from . import __version__
+from ._decompositions import step_decompositions
 from ._io import cache_dir
 
 __all__ = ["Kernel"]
@@ -63,6 +67,14 @@ def _source_digest() -> str:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
+
+
+# Small steps: one pool for the intermediates and one for the outputs, a single allocation each per
+# call; at B = 1 the malloc/free of ~60 small tensors per step cost more than the arithmetic
+# (measured: 10-20 % of the step at B = 1 and 16). Large steps keep Inductor's per-buffer
+# allocations, which the allocator recycles (pooled, B = 256 was 8 % and B = 1024 30 % slower).
+_POOL_BELOW_BYTES = 256 * 1024
+_POOLED = {"memory_planning": True, "memory_pool": "outputs"}
 
 
 class Kernel:
@@ -103,7 +115,9 @@ class Kernel:
         return runner(list(args))
 
     def _path(self, sig: tuple) -> Path:
-        digest = hashlib.sha256(f"{_source_digest()}|{self.key}|{sig}".encode()).hexdigest()[:24]
+        # Inductor builds its loops for the torch thread count of the compilation (one thread: none)
+        threads = torch.get_num_threads()
+        digest = hashlib.sha256(f"{_source_digest()}|{self.key}|{sig}|{threads}".encode()).hexdigest()[:24]
         return cache_dir() / "kernels" / f"{type(self.module).__name__}_{digest}.pt2"
 
     def _build(self, sig: tuple, args: tuple, retry: bool = True):
@@ -113,6 +127,9 @@ class Kernel:
                 log.info("compiling the control step with AOTInductor (one-off, cached in %s)", path.parent)
                 with torch.no_grad():
                     exported = torch.export.export(self.module, tuple(a.contiguous() for a in args), strict=False)
+                    with warnings.catch_warnings():  # a FutureWarning of torch's own pytree code
+                        warnings.simplefilter("ignore", FutureWarning)
+                        exported = exported.run_decompositions(step_decompositions())
                 path.parent.mkdir(parents=True, exist_ok=True)
                 fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
                 os.close(fd)
@@ -123,7 +140,9 @@ class Kernel:
                     try:
                         with warnings.catch_warnings():
                             warnings.simplefilter("ignore")
-                            torch._inductor.aoti_compile_and_package(exported, package_path=tmp)
+                            small = sum(a.numel() * a.element_size() for a in args) < _POOL_BELOW_BYTES
+                            with torch._inductor.config.patch(_POOLED if small else {}):
+                                torch._inductor.aoti_compile_and_package(exported, package_path=tmp)
                     finally:
                         inductor_log.setLevel(level)
                     os.replace(tmp, path)  # atomic: another process never loads half a package

@@ -84,11 +84,14 @@ def _flags(sigma, eps, inputs, outputs) -> torch.Tensor:
     """``(B,)`` int: 1 non-finite input, 2 ``σ̲ < ε``, 4 non-finite output (bits combined)."""
 
     def finite(tensors):
-        ok = None
+        # x·0 is 0 for a finite x and NaN for ±inf or NaN, so one sum per row holds the verdict of
+        # all its entries: a multiply and an add per entry, where isfinite().all() costs mask
+        # conversions (the check reads every output, the new weights included)
+        total = None
         for t in tensors:
-            row = torch.isfinite(t.reshape(t.shape[0], -1)).all(dim=1)
-            ok = row if ok is None else ok & row
-        return ok
+            row = (t.reshape(t.shape[0], -1) * 0.0).sum(dim=1)
+            total = row if total is None else total + row
+        return torch.isfinite(total)
 
     B = sigma.shape[0]
     bad_in = (~finite(inputs)).expand(B).to(torch.int32)

@@ -208,6 +208,7 @@ def closed_loop_run(
 
     q = plant.reset(q0)
     controller.reset()
+    c_dtype, c_device = controller.dtype, controller.device  # fixed for the run; properties cost µs per step
     if n:
         rows[0] = controller._check_target(rows[0])  # the strict path below takes what forward would
         q = q.to(device=controller.device, dtype=controller.dtype).contiguous()
@@ -302,8 +303,8 @@ def closed_loop_run(
                 else:
                     status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
                     break
-            if q.dtype != controller.dtype or q.device != controller.device:
-                q = q.to(device=controller.device, dtype=controller.dtype)
+            if q.dtype != c_dtype or q.device != c_device:
+                q = q.to(device=c_device, dtype=c_dtype)
             plant.commanded_torque_into(tau_chunk[j + 1])
             if q_chunk is not None:
                 plant.joint_positions_into(q_chunk[j])

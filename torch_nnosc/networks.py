@@ -248,7 +248,7 @@ class TermNetworks(nn.Module):
     def weight_norms(self) -> dict[str, torch.Tensor]:
         """Frobenius norms ``‖Ŵ_p‖``, ``‖V̂_p‖`` per robot, ``(B,)`` each, keys ``W_M``, ``V_M``, ..."""
         out = {}
-        for t, net in self.nets.items():
-            out[f"W_{t}"] = net.W.flatten(1).norm(dim=1)
-            out[f"V_{t}"] = net.V.flatten(1).norm(dim=1)
+        for t, net in self.nets.items():  # vector_norm directly: Tensor.norm's dispatch costs more than the sum
+            out[f"W_{t}"] = torch.linalg.vector_norm(net.W.flatten(1), dim=1)
+            out[f"V_{t}"] = torch.linalg.vector_norm(net.V.flatten(1), dim=1)
         return out
