@@ -37,6 +37,42 @@ def test_cholesky_ex_unrolled_is_torchs_factor(m, upper):
     torch.testing.assert_close(L2, L, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("upper", [False, True])
+def test_cholesky_ex_unrolled_reads_the_triangle_torch_reads(upper):
+    """A non-symmetric input: torch factors the matrix of its lower (upper=False) or upper triangle."""
+    A = _spd(5, 6, seed=21)
+    gen = torch.Generator().manual_seed(22)
+    noise = torch.randn(5, 6, 6, dtype=torch.float64, generator=gen)
+    A = A + (noise.triu(1) if not upper else noise.tril(-1))  # junk in the triangle that is not read
+    L, info = torch.linalg.cholesky_ex(A, upper=upper)
+    L2, info2 = cholesky_ex_unrolled(A, upper=upper)
+    assert torch.equal(info2, info) and not bool(info.any())
+    torch.testing.assert_close(L2, L, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")
+@pytest.mark.parametrize("case", ["check_errors", "empty", "complex"])
+def test_what_the_unrolled_factor_does_not_cover_keeps_torchs_op(case):
+    """check_errors=True, a 0x0 matrix or a complex one: the table leaves linalg_cholesky_ex in the
+    exported program (no wrong result, no failed compilation)."""
+    m = 0 if case == "empty" else 3
+    A = _spd(2, m, seed=30)
+    if case == "complex":
+        A = A.to(torch.complex128)
+
+    class Factor(torch.nn.Module):
+        def forward(self, A):
+            return torch.linalg.cholesky_ex(A, check_errors=case == "check_errors")
+
+    exported = torch.export.export(Factor(), (A,)).run_decompositions(step_decompositions())
+    targets = {str(node.target) for node in exported.graph.nodes if node.op == "call_function"}
+    assert any("cholesky" in t for t in targets), targets
+    L, info = exported.module()(A)
+    L0, info0 = torch.linalg.cholesky_ex(A)
+    torch.testing.assert_close(L, L0)
+    assert torch.equal(info, info0)
+
+
 def test_cholesky_ex_unrolled_reports_the_first_failing_minor_as_torch_does():
     """Indefinite, negative definite, a NaN pivot, a zero pivot, and a failure in the last column."""
     A = _spd(6, 6, seed=3)

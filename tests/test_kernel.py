@@ -18,21 +18,20 @@ from torch_nnosc.targets import TaskTarget
 DT = 1e-3
 
 
-@pytest.mark.slow
-def test_compiled_controller_gives_the_eager_torques_over_two_seconds():
-    """PUMA observer preset in float64, 2 s of closed loop: the compiled controller, fed the readings
-    of the plant that the eager controller drives, gives the eager torques (1e-9) at every step and
-    ends with the same weights. One configuration only: its first compilation takes 20-40 s (cached
-    in $TORCH_NNOSC_CACHE afterwards)."""
-    cfg = load_config("nn_observer")
+def _compiled_and_eager(name: str):
+    """The preset ``name`` twice, compiled and eager."""
+    cfg = load_config(name)
     assert cfg.controller.compile and cfg.run.dtype == "float64"
-    compiled = build_controller(cfg)
     eager_cfg = copy.deepcopy(cfg)
     eager_cfg.controller.compile = False
-    eager = build_controller(eager_cfg)
+    return cfg, build_controller(cfg), build_controller(eager_cfg)
+
+
+def _assert_same_closed_loop(cfg, compiled, eager, n: int) -> None:
+    """``n`` steps of closed loop driven by the eager controller; the compiled one, fed the same
+    readings, gives its torques (1e-9) at every step and ends with the same state."""
     plant = build_plant(cfg)
     traj, path = build_trajectory(cfg, eager.kinematics)
-    n = 2000
     target = traj.sample(torch.arange(n) * DT)
     q = plant.reset(path.q[0])
     compiled.reset()
@@ -40,13 +39,22 @@ def test_compiled_controller_gives_the_eager_torques_over_two_seconds():
     for k in range(n):
         t = target.row(k, 1)
         tau_eager = eager(q, t)
-        tau_compiled = compiled(q.clone(), t)
-        torch.testing.assert_close(tau_compiled, tau_eager, rtol=1e-9, atol=1e-9, msg=f"step {k}")
+        torch.testing.assert_close(compiled(q.clone(), t), tau_eager, rtol=1e-9, atol=1e-9, msg=f"step {k}")
         q = plant.step(tau_eager)
     assert compiled.compiled and not eager.compiled
-    assert float(eager.networks.weight_norms()["W_g"]) > 1.0  # the weights really adapted
     for key, value in eager.state_dict().items():
         torch.testing.assert_close(compiled.state_dict()[key], value, rtol=1e-9, atol=1e-9, msg=key)
+
+
+@pytest.mark.slow
+def test_compiled_controller_gives_the_eager_torques_over_two_seconds():
+    """PUMA observer preset in float64, 2 s of closed loop: the compiled controller, fed the readings
+    of the plant that the eager controller drives, gives the eager torques (1e-9) at every step and
+    ends with the same weights. One configuration only: its first compilation takes 20-40 s (cached
+    in $TORCH_NNOSC_CACHE afterwards)."""
+    cfg, compiled, eager = _compiled_and_eager("nn_observer")
+    _assert_same_closed_loop(cfg, compiled, eager, 2000)
+    assert float(eager.networks.weight_norms()["W_g"]) > 1.0  # the weights really adapted
     torch.testing.assert_close(compiled.last["s"], eager.last["s"], rtol=1e-9, atol=1e-9)
 
 
@@ -55,11 +63,7 @@ def test_the_compiled_step_flags_non_finite_readings_and_outputs_like_the_eager_
     """The compiled kernel's finiteness check (a sum of x·0 per row) catches NaN and ±inf in the
     reading and a step whose weights turn non-finite, with the eager step's error, and leaves the
     state as it was. Same configuration as the test above: its cached kernel is reused."""
-    cfg = load_config("nn_observer")
-    compiled = build_controller(cfg)
-    eager_cfg = copy.deepcopy(cfg)
-    eager_cfg.controller.compile = False
-    eager = build_controller(eager_cfg)
+    _, compiled, eager = _compiled_and_eager("nn_observer")
     p, R = Kinematics().forward_kinematics(home_q)
     z = torch.zeros(1, 6, dtype=torch.float64)
     target = TaskTarget(p, R, z, z)
@@ -85,6 +89,40 @@ def test_the_compiled_step_flags_non_finite_readings_and_outputs_like_the_eager_
     for key, value in before.items():
         if key != "networks.nets.g.V":
             assert torch.equal(after[key], value), key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["nn_filtered", "lagrangian"])
+def test_the_other_compiled_controllers_give_the_eager_torques(name):
+    """0.5 s of closed loop on the PUMA preset: the compiled filtered-velocity and Lagrangian steps
+    (the latter factors the 6x6 M with the unrolled Cholesky) give the eager torques to 1e-9."""
+    cfg, compiled, eager = _compiled_and_eager(name)
+    _assert_same_closed_loop(cfg, compiled, eager, 500)
+
+
+@pytest.mark.slow
+def test_a_compiled_controllers_state_dict_saves_and_loads(tmp_path, home_q):
+    """After compiled steps (at B = 1 the kernel pools its intermediates), the torques and ``last``
+    hold storages of their own, and torch.save of the state dict (float and bool buffers written by
+    the kernel) works and loads back with weights_only into an eager controller, value for value."""
+    compiled = build_controller(load_config("nn_observer"))
+    p, R = Kinematics().forward_kinematics(home_q)
+    z = torch.zeros(1, 6, dtype=torch.float64)
+    target = TaskTarget(p, R, z, z)
+    for k in range(3):
+        tau = compiled(home_q + 1e-4 * k, target)
+    assert compiled.compiled
+    # what the caller keeps holds its own storage, not a pool of the step's outputs
+    assert tau.untyped_storage().nbytes() == tau.numel() * tau.element_size()
+    s = compiled.last["s"]
+    assert s.untyped_storage().nbytes() == s.numel() * s.element_size()
+    path = tmp_path / "state.pt"
+    torch.save(compiled.state_dict(), path)
+    loaded = torch.load(path, weights_only=True)
+    eager = build_controller(load_config("nn_observer", ["controller.compile=false"]))
+    eager.load_state_dict(loaded)
+    for key, value in compiled.state_dict().items():
+        assert torch.equal(eager.state_dict()[key], value), key
 
 
 class _Unexportable(nn.Module):

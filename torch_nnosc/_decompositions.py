@@ -33,11 +33,15 @@ def cholesky_ex_unrolled(
 
     Returns ``(L, info)`` as torch does: ``info (...) int32`` is 0 where ``A`` is positive definite,
     else the order of the first leading minor that is not (a NaN pivot counts as not); ``L`` is
-    unspecified where ``info ≠ 0``. Only the lower triangle of ``A`` is read.
+    unspecified where ``info ≠ 0``. Only the lower (``upper``: the upper) triangle of ``A`` is read.
+    ``NotImplemented`` (the decomposition table then keeps torch's op) for ``check_errors=True``,
+    a complex or an empty ``A``.
     """
-    if check_errors:
-        raise NotImplementedError("cholesky_ex_unrolled: check_errors=True is not supported")
     m = A.shape[-1]
+    if check_errors or A.is_complex() or m == 0:
+        return NotImplemented
+    if upper:  # factor Uᵀ U from the upper triangle: the lower factor of Aᵀ, transposed
+        A = A.transpose(-1, -2)
     a = [[A[..., i, j] for j in range(m)] for i in range(m)]
     L: list[list[torch.Tensor | None]] = [[None] * m for _ in range(m)]
     info = torch.zeros(A.shape[:-2], dtype=torch.int32, device=A.device)
@@ -60,7 +64,10 @@ def cholesky_ex_unrolled(
 
 def cholesky_inverse_unrolled(L: torch.Tensor, upper: bool = False) -> torch.Tensor:
     """``torch.cholesky_inverse``: ``(L Lᵀ)⁻¹`` from a lower (or, ``upper``, upper) Cholesky factor
-    ``(..., m, m)``, by forward substitution for ``X = L⁻¹`` and then ``Xᵀ X``."""
+    ``(..., m, m)``, by forward substitution for ``X = L⁻¹`` and then ``Xᵀ X``. ``NotImplemented``
+    (torch's op is kept) for a complex or an empty factor."""
+    if L.is_complex() or L.shape[-1] == 0:
+        return NotImplemented
     if upper:
         L = L.transpose(-1, -2)
     m = L.shape[-1]

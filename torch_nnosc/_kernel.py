@@ -7,11 +7,11 @@ once (``torch.export``), compiles it with AOTInductor into a shared library and 
 library directly: one C++ call per control step. Before compilation the exported program's
 batched matrix products and Cholesky factorisations are decomposed into tensor arithmetic
 (:mod:`torch_nnosc._decompositions`), so the whole step becomes one generated function with no
-library call in it. The library depends on the step's static
+BLAS or LAPACK call in it. The library depends on the step's static
 configuration and constants (robot, batch size, dtype, device, network size, bound mode, ...),
-all of which go into its cache key with the torch thread count; it is cached on disk (``$TORCH_NNOSC_CACHE``, default
-``~/.cache/torch_nnosc``), so only the first run of a configuration pays the compilation
-(about 20-40 s on a laptop-class CPU).
+all of which go into its cache key with the torch thread count; it is cached on disk
+(``$TORCH_NNOSC_CACHE``, default ``~/.cache/torch_nnosc``), so only the first run of a
+configuration pays the compilation (about 20-40 s on a laptop-class CPU).
 
 If export or compilation fails (no C++ compiler, an unsupported operation), the step runs
 eagerly, with a warning, and computes the same thing.
@@ -69,12 +69,14 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-# Small steps: one pool for the intermediates and one for the outputs, a single allocation each per
-# call; at B = 1 the malloc/free of ~60 small tensors per step cost more than the arithmetic
-# (measured: 10-20 % of the step at B = 1 and 16). Large steps keep Inductor's per-buffer
-# allocations, which the allocator recycles (pooled, B = 256 was 8 % and B = 1024 30 % slower).
+# Small steps take their intermediates from one pooled allocation per call: at B = 1 the
+# malloc/free of the step's ~60 small tensors cost more than its arithmetic (one process,
+# interleaved: 72 µs per call unpooled, 67 pooled). The outputs keep a storage each (pooled too, the
+# call took 56 µs, but every output was then a view of one storage: a torque kept by the caller held
+# all of them, and a saved state dict did not load back). Large steps keep Inductor's per-buffer
+# allocations, which the allocator recycles.
 _POOL_BELOW_BYTES = 256 * 1024
-_POOLED = {"memory_planning": True, "memory_pool": "outputs"}
+_POOLED = {"memory_planning": True, "memory_pool": "intermediates"}
 
 
 class Kernel:
@@ -93,6 +95,7 @@ class Kernel:
         self.key = key
         self.compile = bool(compile)
         self._runners: dict[tuple, object] = {}
+        self._views: dict[tuple, list[int]] = {}
         self.failed: str | None = None
 
     @property
@@ -112,7 +115,16 @@ class Kernel:
             if runner is None:
                 return self.module(*args)
             self._runners[variant] = runner
-        return runner(list(args))
+            out = runner(list(args))
+            # outputs the generated code returns as views of a larger buffer (the pool of a small
+            # step's intermediates, or a stacked result): static per library, copied on every call,
+            # so that what the caller keeps or saves holds a storage of its own
+            self._views[variant] = [i for i, t in enumerate(out) if t.untyped_storage().nbytes() != t.nbytes]
+        else:
+            out = runner(list(args))
+        for i in self._views[variant]:
+            out[i] = out[i].clone()
+        return out
 
     def _path(self, sig: tuple) -> Path:
         # Inductor builds its loops for the torch thread count of the compilation (one thread: none)
