@@ -27,6 +27,13 @@ def _compiled_and_eager(name: str):
     return cfg, build_controller(cfg), build_controller(eager_cfg)
 
 
+def _rest_target(q: torch.Tensor) -> TaskTarget:
+    """The tool pose at ``q``, held at rest."""
+    p, R = Kinematics().forward_kinematics(q)
+    z = torch.zeros(1, 6, dtype=torch.float64)
+    return TaskTarget(p, R, z, z)
+
+
 def _assert_same_closed_loop(cfg, compiled, eager, n: int) -> None:
     """``n`` steps of closed loop driven by the eager controller; the compiled one, fed the same
     readings, gives its torques (1e-9) at every step and ends with the same state."""
@@ -64,9 +71,7 @@ def test_the_compiled_step_flags_non_finite_readings_and_outputs_like_the_eager_
     reading and a step whose weights turn non-finite, with the eager step's error, and leaves the
     state as it was. Same configuration as the test above: its cached kernel is reused."""
     _, compiled, eager = _compiled_and_eager("nn_observer")
-    p, R = Kinematics().forward_kinematics(home_q)
-    z = torch.zeros(1, 6, dtype=torch.float64)
-    target = TaskTarget(p, R, z, z)
+    target = _rest_target(home_q)
     for c in (compiled, eager):
         c(home_q.clone(), target)
     assert compiled.compiled
@@ -106,9 +111,7 @@ def test_a_compiled_controllers_state_dict_saves_and_loads(tmp_path, home_q):
     hold storages of their own, and torch.save of the state dict (float and bool buffers written by
     the kernel) works and loads back with weights_only into an eager controller, value for value."""
     compiled = build_controller(load_config("nn_observer"))
-    p, R = Kinematics().forward_kinematics(home_q)
-    z = torch.zeros(1, 6, dtype=torch.float64)
-    target = TaskTarget(p, R, z, z)
+    target = _rest_target(home_q)
     for k in range(3):
         tau = compiled(home_q + 1e-4 * k, target)
     assert compiled.compiled
@@ -167,9 +170,7 @@ def test_a_controller_whose_export_fails_falls_back_to_the_same_torques(tmp_path
     fallback = NNObserverController(compile=True)
     eager = NNObserverController(compile=False)
     home = home_q.clone()
-    p, R = Kinematics().forward_kinematics(home)
-    z = torch.zeros(1, 6, dtype=torch.float64)
-    target = TaskTarget(p, R, z, z)
+    target = _rest_target(home)
     with pytest.warns(RuntimeWarning, match="export is not available here"):
         first = fallback(home.clone(), target)
     torch.testing.assert_close(first, eager(home.clone(), target), rtol=0, atol=0)

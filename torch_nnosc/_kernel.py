@@ -115,14 +115,14 @@ class Kernel:
             if runner is None:
                 return self.module(*args)
             self._runners[variant] = runner
-            out = runner(list(args))
+        out = runner(list(args))
+        views = self._views.get(variant)
+        if views is None:
             # outputs the generated code returns as views of a larger buffer (the pool of a small
             # step's intermediates, or a stacked result): static per library, copied on every call,
             # so that what the caller keeps or saves holds a storage of its own
-            self._views[variant] = [i for i, t in enumerate(out) if t.untyped_storage().nbytes() != t.nbytes]
-        else:
-            out = runner(list(args))
-        for i in self._views[variant]:
+            views = self._views[variant] = [i for i, t in enumerate(out) if t.untyped_storage().nbytes() != t.nbytes]
+        for i in views:
             out[i] = out[i].clone()
         return out
 

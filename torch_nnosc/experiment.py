@@ -211,7 +211,7 @@ def closed_loop_run(
     c_dtype, c_device = controller.dtype, controller.device  # fixed for the run; properties cost µs per step
     if n:
         rows[0] = controller._check_target(rows[0])  # the strict path below takes what forward would
-        q = q.to(device=controller.device, dtype=controller.dtype).contiguous()
+        q = q.to(device=c_device, dtype=c_dtype).contiguous()
     wall0 = time.perf_counter()
 
     def finish_chunk(start: int, stop: int, poses: int | None = None) -> None:
