@@ -15,7 +15,9 @@ Sections (``--only`` picks some):
 
 The ratios ``observer_step_us / anchor_osc_step_us`` and ``plant_step_us / bare_mj_step_us`` are
 taken from figures measured in this run. Compiled kernels are cached (first run of a
-configuration compiles for 20-40 s, outside the timings).
+configuration compiles for 20-40 s, outside the timings). Like ``nnosc``, the script re-executes
+itself once with glibc's per-thread cache enlarged (:mod:`torch_nnosc._malloc`; the JSON's
+``machine.glibc_tunables``); ``TORCH_NNOSC_TUNE_MALLOC=0`` measures glibc's defaults.
 
     python scripts/bench.py [--json bench.json] [--robot puma560] [--only steps plant loop batch ops]
                             [--batches 1 16 256 1024 4096] [--seconds 10]
@@ -29,6 +31,10 @@ import os
 import platform
 import statistics
 import time
+
+from torch_nnosc._malloc import exec_with_tuned_malloc, malloc_tunables
+
+exec_with_tuned_malloc()  # as `nnosc` runs (before torch is imported): glibc's larger thread cache
 
 import mujoco
 import numpy as np
@@ -64,6 +70,7 @@ def machine() -> dict:
         "torch_threads": torch.get_num_threads(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),
+        "glibc_tunables": malloc_tunables(),  # None: glibc's defaults (TORCH_NNOSC_TUNE_MALLOC=0, or not glibc)
     }
 
 

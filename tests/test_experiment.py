@@ -42,6 +42,36 @@ def test_warmup_from_zero_weights_is_stable_and_learns():
     assert math.isfinite(m.model_error["g_rel_mean"]) and math.isfinite(m.model_error["M_rel_mean"])
 
 
+@pytest.mark.parametrize("held_rows", [4, 4096], ids=["in-pieces", "one-batch"])
+def test_the_model_comparison_matches_the_model_at_each_sampled_step(monkeypatch, held_rows):
+    """ĝx and M̂x against the rigid-body model, evaluated in batches after the steps, equal the same
+    relative errors computed at each sampled step from the plant's ground truth."""
+    import torch
+
+    import torch_nnosc.experiment as experiment
+    from torch_nnosc.dynamics import TaskSpaceDynamics
+
+    monkeypatch.setattr(experiment, "_MODEL_ROWS", held_rows)
+    cfg = _cfg(extra=["run.batch_size=2", "logging.model_stride=50"])
+    exp = Experiment(cfg)
+    model = TaskSpaceDynamics(exp.plant.robot, dtype=torch.float64, check_singular=False)
+    direct = {}
+
+    def at_step(k, _q):
+        if k % 50 == 0:
+            truth, est = exp.plant.ground_truth(), exp.controller.last_terms
+            terms = model.terms_tensor(truth.q.double(), truth.qd.double())
+            g = (est.g.double() - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)
+            M = (est.M.double() - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)
+            direct[k // 50] = (g.numpy(), M.numpy())
+
+    rec = exp.run(seconds=0.6, on_step=at_step)
+    assert rec.g_rel.shape == (12, 2) and sorted(direct) == list(range(12))
+    np.testing.assert_allclose(rec.g_rel, np.stack([direct[j][0] for j in range(12)]), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(rec.M_rel, np.stack([direct[j][1] for j in range(12)]), rtol=1e-12, atol=0)
+    assert rec.metrics.model_error["g_rel_mean"] == pytest.approx(float(rec.g_rel.mean()))
+
+
 def test_metrics_are_computed_from_the_ground_truth():
     """max/RMS ‖e_pos‖ against the recorded MuJoCo tool positions; 'after the first period' starts at
     one trajectory period (here 1 s, so that a 1.5 s run has one)."""

@@ -27,6 +27,7 @@ import threading
 import time
 from pathlib import Path
 
+from ._malloc import exec_with_tuned_malloc
 from .choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
 from .errors import CheckpointError, ConfigError, NNOSCError
 
@@ -771,6 +772,8 @@ def _graceful_interrupts(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # the command line itself (not a call from Python): glibc tuned for the loop
+        exec_with_tuned_malloc()
     argv = sys.argv[1:] if argv is None else list(argv)
     # the command renders nothing with MuJoCo: no OpenGL probe (GLFW's starts a Python child process,
     # which a Ctrl-C at start-up would make print its own traceback)

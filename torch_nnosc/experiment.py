@@ -34,6 +34,7 @@ last trajectory period of the run).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import logging
@@ -140,6 +141,20 @@ class RunRecord:
     M_rel: np.ndarray  # (k, B)
 
 
+@contextlib.contextmanager
+def _collector_off():
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+_MODEL_ROWS = 4096  # model comparisons held (steps × robots) before one batched evaluation
+
+
 def closed_loop_run(
     plant,
     controller: TaskSpaceController,
@@ -176,8 +191,10 @@ def closed_loop_run(
     samples = trajectory.sample(torch.from_numpy(t))
     p_des, R_des = samples.p.numpy(), samples.R
     targets = samples.to(controller.dtype, controller.device)
-    # contiguous (1, ...) views, one C call per field (TaskTarget.row per step costs ~30 µs)
-    rows = [TaskTarget(*parts) for parts in zip(*(x.unsqueeze(1).unbind(0) for x in targets), strict=True)]
+    # contiguous (1, ...) views, one C call per field (TaskTarget.row per step costs ~30 µs); with the
+    # collector on, its passes over the new objects tripled the cost (6.5 against 2.1 µs per step)
+    with _collector_off():
+        rows = [TaskTarget(*parts) for parts in zip(*(x.unsqueeze(1).unbind(0) for x in targets), strict=True)]
     has_nets = hasattr(controller, "networks")
     model = (
         TaskSpaceDynamics(plant.robot, dtype=torch.float64, check_singular=False)
@@ -199,6 +216,8 @@ def closed_loop_run(
     k_model = (n + model_stride - 1) // model_stride if model is not None else 0
     model_t = np.arange(k_model) * (model_stride or 1) * dt
     g_rel, M_rel, gt_rel = (np.full((k_model, B), np.nan) for _ in range(3))
+    model_at: list[int] = []  # the model steps reached, and the state and estimates at each
+    model_samples: dict[str, list[torch.Tensor]] = {name: [] for name in ("q", "qd", "g", "M", "tau")}
     stats = {"sat_rows": np.zeros(B), "max_step": np.zeros(B), "step_ratio": np.zeros(B), "null_dev": 0.0}
     limit = plant.torque_limit
     first_period = int(round(trajectory.period / dt))
@@ -242,6 +261,24 @@ def closed_loop_run(
             dq = (qs - torch.from_numpy(q_home)).unsqueeze(-1)
             null = dq - J_inv @ (J @ dq)
             stats["null_dev"] = max(stats["null_dev"], float(null.abs().max()))
+
+    def compare_model() -> None:
+        """The relative errors of ĝx, M̂x and ĝx + τ̂x at the model steps sampled since the last call,
+        against the rigid-body model: one batched evaluation (one per step cost ~4 ms at B = 1)."""
+        if not model_at:
+            return
+        rows_at = np.asarray(model_at)
+        q_m, qd_m, gh, Mh, th = (torch.cat(model_samples[name]) for name in model_samples)
+        terms = model.terms_tensor(q_m, qd_m)
+        shape = (len(rows_at), B)
+        g_rel[rows_at] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).view(shape).numpy()
+        M_err = (Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)
+        M_rel[rows_at] = M_err.view(shape).numpy()
+        both = terms.gx + terms.tau_x
+        gt_rel[rows_at] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).view(shape).numpy()
+        model_at.clear()
+        for samples in model_samples.values():
+            samples.clear()
 
     chunk_start = 0
     held_seen = 0
@@ -318,16 +355,13 @@ def closed_loop_run(
                         arr[i] = value.detach().cpu().numpy()
                         scalars[f"weights/{name}"] = float(arr[i].max())
                 logger.scalars(scalars, step_offset + k)
-            if model is not None and k % model_stride == 0:
-                truth = plant.ground_truth()
-                terms = model.terms_tensor(truth.q.double().cpu(), truth.qd.double().cpu())
-                est = controller.last_terms
-                gh, Mh, th = est.g.double().cpu(), est.M.double().cpu(), est.tau.double().cpu()
-                jm = k // model_stride
-                g_rel[jm] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).numpy()
-                M_rel[jm] = ((Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)).numpy()
-                both = terms.gx + terms.tau_x
-                gt_rel[jm] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).numpy()
+            if model is not None and k % model_stride == 0:  # compared with the model in batches
+                truth, est = plant.ground_truth(), controller.last_terms
+                model_at.append(k // model_stride)
+                for name, value in zip(model_samples, (truth.q, truth.qd, est.g, est.M, est.tau), strict=True):
+                    model_samples[name].append(value.detach().to("cpu", torch.float64, copy=True))
+                if len(model_at) * B >= _MODEL_ROWS:
+                    compare_model()
             if on_step is not None:
                 on_step(k, q_in)
             if progress is not None and (k % progress_every == 0 or k == n - 1):
@@ -339,6 +373,7 @@ def closed_loop_run(
     # a break leaves step `done` with a recorded pose but without a torque
     last = n if status == "ok" else done
     finish_chunk(chunk_start, last, min(done + 1, n) - chunk_start if status != "ok" else None)
+    compare_model()
     wall = time.perf_counter() - wall0
 
     # per robot: errors up to its divergence; the log of the ori error at the recorded stride

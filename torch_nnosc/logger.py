@@ -11,6 +11,7 @@ class away. Tags written during training and evaluation:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -57,23 +58,47 @@ class TensorBoardLogger(RunLogger):
 
     ``purge_step``: on resume, the step the run restarts from; TensorBoard drops the events at
     and after it that an interrupted pass had written, so no curve shows a pass twice.
+
+    ``write_every_s``: scalars are kept in memory and written as one event per step (all its tags)
+    at :meth:`flush` (the end of each pass), at :meth:`close`, and once this many wall seconds have
+    passed since the last write. Writing inside the control loop costs it ~30 % (the event writer's
+    thread computes a pure-Python CRC and takes the GIL from the loop); ``SummaryWriter`` itself
+    keeps events up to 120 s before it flushes them to disk, so no more is at risk on a crash.
     """
 
-    def __init__(self, log_dir: str | Path, purge_step: int | None = None):
+    def __init__(self, log_dir: str | Path, purge_step: int | None = None, write_every_s: float = 10.0):
+        from tensorboard.compat.proto.summary_pb2 import Summary
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir = Path(log_dir)
         self.writer = SummaryWriter(log_dir=str(self.log_dir), purge_step=purge_step)
+        self.write_every_s = float(write_every_s)
+        self._summary = Summary
+        self._file_writer = self.writer._get_file_writer()  # the writer add_scalar itself uses
+        self._pending: list[tuple[int, float, list[tuple[str, float]]]] = []  # (step, wall time, tags)
+        self._written_at = time.monotonic()
 
     def scalars(self, values: Mapping[str, float], step: int) -> None:
-        for tag, value in values.items():
-            self.writer.add_scalar(tag, float(value), global_step=int(step))
+        self._pending.append((int(step), time.time(), [(tag, float(v)) for tag, v in values.items()]))
+        if time.monotonic() - self._written_at >= self.write_every_s:
+            self._write_pending()
+
+    def _write_pending(self) -> None:
+        Summary = self._summary
+        for step, wall, values in self._pending:
+            summary = Summary(value=[Summary.Value(tag=tag, simple_value=v) for tag, v in values])
+            self._file_writer.add_summary(summary, global_step=step, walltime=wall)
+        self._pending.clear()
+        self._written_at = time.monotonic()
 
     def hparams(self, params: Mapping[str, object], metrics: Mapping[str, float]) -> None:
+        self._write_pending()
         self.writer.add_hparams(_flatten(params), {f"hparam/{k}": float(v) for k, v in metrics.items()}, run_name=".")
 
     def flush(self) -> None:
+        self._write_pending()
         self.writer.flush()
 
     def close(self) -> None:
+        self._write_pending()
         self.writer.close()
