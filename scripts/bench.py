@@ -8,7 +8,7 @@ Sections (``--only`` picks some):
 * ``plant``: one plant step (1 ms: two 0.5 ms physics substeps, friction callback, saturation,
   encoder quantisation) against the same substeps of bare ``mj_step`` on the same model.
 * ``loop``: ``closed_loop_wall_per_sim_s``, the closed loop as ``nnosc train`` runs it (plant,
-  compiled observer controller, recording), wall seconds per simulated second.
+  compiled observer controller, recording, TensorBoard logging), wall seconds per simulated second.
 * ``batch``: ``robot_steps_per_s`` of that closed loop for B = 1 … 4096, float64 and float32, with
   the wall time per step spent in the controller, in the plant and in the rest of the loop.
 * ``ops``: arithmetic operations per control cycle of the four networks (paper section 7).
@@ -30,6 +30,7 @@ import json
 import os
 import platform
 import statistics
+import tempfile
 import time
 
 from torch_nnosc._malloc import exec_with_tuned_malloc, malloc_tunables
@@ -44,6 +45,7 @@ from torch_nnosc._io import atomic_write_text
 from torch_nnosc.build import build_controller, build_trajectory
 from torch_nnosc.config import load_config
 from torch_nnosc.experiment import Experiment
+from torch_nnosc.logger import TensorBoardLogger
 from torch_nnosc.sim import Plant
 
 SECTIONS = ("steps", "plant", "loop", "batch", "ops")
@@ -245,10 +247,17 @@ def _timed(obj, name: str, total: list[float]) -> None:
 
 
 def closed_loop(
-    robot: str, batch: int, dtype: str, seconds: float, compile: bool, split: dict | None = None
+    robot: str,
+    batch: int,
+    dtype: str,
+    seconds: float,
+    compile: bool,
+    split: dict | None = None,
+    tensorboard: bool = False,
 ) -> tuple[float, float]:
     """Wall seconds per simulated second and robot-steps per second of the recorded closed loop;
-    with ``split``, also the mean wall time per step of the controller and of the plant [ms]."""
+    with ``split``, also the mean wall time per step of the controller and of the plant [ms]; with
+    ``tensorboard``, logging as ``nnosc train`` does (into a temporary folder, closed in the timing)."""
     cfg = load_config(
         "nn_observer",
         [
@@ -265,9 +274,13 @@ def closed_loop(
     if split is not None:
         _timed(exp.controller, "step_tensor", controller_s)
         _timed(exp.plant, "step", plant_s)
-    t0 = time.perf_counter()
-    rec = exp.run(seconds=seconds)
-    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        logger = TensorBoardLogger(tmp) if tensorboard else None
+        t0 = time.perf_counter()
+        rec = exp.run(seconds=seconds, logger=logger)
+        if logger is not None:
+            logger.close()
+        wall = time.perf_counter() - t0
     sim = rec.metrics.seconds
     steps = sim / cfg.plant.control_period
     if split is not None:
@@ -277,12 +290,13 @@ def closed_loop(
 
 
 def section_loop(robot: str, seconds: float, compile: bool) -> dict:
-    per_s, _ = closed_loop(robot, 1, "float64", seconds, compile)
+    per_s, _ = closed_loop(robot, 1, "float64", seconds, compile, tensorboard=True)
     print(
-        f"  closed loop (plant + observer controller + recording, B = 1): {per_s:.3f} s wall per simulated s",
+        f"  closed loop (plant + observer controller + recording + TensorBoard, B = 1): {per_s:.3f} s wall "
+        "per simulated s",
         flush=True,
     )
-    return {"closed_loop_wall_per_sim_s": per_s, "seconds": seconds, "compiled": compile}
+    return {"closed_loop_wall_per_sim_s": per_s, "seconds": seconds, "compiled": compile, "tensorboard": True}
 
 
 def section_batch(robot: str, batches: list[int], compile: bool) -> dict:

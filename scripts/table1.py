@@ -9,7 +9,9 @@ A thin wrapper over ``nnosc compare`` (torch_nnosc.experiment.run_table1), same 
 
 import sys
 
+from torch_nnosc._malloc import exec_with_tuned_malloc
 from torch_nnosc.cli import main
 
 if __name__ == "__main__":
+    exec_with_tuned_malloc()  # as the nnosc command does
     raise SystemExit(main(["compare", *sys.argv[1:]]))

@@ -53,8 +53,13 @@ def test_the_command_line_is_tuned_and_a_call_from_python_is_not(monkeypatch):
 
     calls = []
     monkeypatch.setattr(cli, "exec_with_tuned_malloc", lambda: calls.append(1))
-    monkeypatch.setattr(sys, "argv", ["nnosc", "--help"])
-    for argv in (None, ["--help"]):
+    monkeypatch.setattr(sys, "argv", ["nnosc", "train", "--no-such-option"])
+    for argv in (None, ["train", "--no-such-option"]):
         with pytest.raises(SystemExit):
             cli.main(argv)
+    assert calls == [1]
+    for help_argv in (["nnosc"], ["nnosc", "--help"], ["nnosc", "train", "-h"]):  # help stays one interpreter start
+        monkeypatch.setattr(sys, "argv", help_argv)
+        with pytest.raises(SystemExit):
+            cli.main()
     assert calls == [1]

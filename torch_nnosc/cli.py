@@ -772,8 +772,8 @@ def _graceful_interrupts(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is None:  # the command line itself (not a call from Python): glibc tuned for the loop
-        exec_with_tuned_malloc()
+    if argv is None and sys.argv[1:] and not {"-h", "--help"} & set(sys.argv[1:]):
+        exec_with_tuned_malloc()  # the command line itself (not a call from Python): glibc tuned for the loop
     argv = sys.argv[1:] if argv is None else list(argv)
     # the command renders nothing with MuJoCo: no OpenGL probe (GLFW's starts a Python child process,
     # which a Ctrl-C at start-up would make print its own traceback)

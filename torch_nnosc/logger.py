@@ -61,9 +61,11 @@ class TensorBoardLogger(RunLogger):
 
     ``write_every_s``: scalars are kept in memory and written as one event per step (all its tags)
     at :meth:`flush` (the end of each pass), at :meth:`close`, and once this many wall seconds have
-    passed since the last write. Writing inside the control loop costs it ~30 % (the event writer's
-    thread computes a pure-Python CRC and takes the GIL from the loop); ``SummaryWriter`` itself
-    keeps events up to 120 s before it flushes them to disk, so no more is at risk on a crash.
+    passed since the last write. Writing them from inside the control loop slowed it down: measured
+    in one process at B = 1, 0.19-0.22 s per simulated second without logging, 0.25-0.29 with one
+    ``add_scalar`` per tag, 0.22-0.25 with one event per step, 0.20-0.21 buffered (TensorBoard's event
+    writer thread computes a pure-Python CRC of every record while the loop runs).
+    ``SummaryWriter`` itself flushes to disk every 120 s, so a crash loses no more than it did.
     """
 
     def __init__(self, log_dir: str | Path, purge_step: int | None = None, write_every_s: float = 10.0):
