@@ -6,7 +6,7 @@ fastbins, and the step's one larger allocation (its pooled intermediates, 14 KB 
 consolidates them all, every call: malloc and free were half of the call's profile. A larger cache
 (``glibc.malloc.tcache_count``) keeps them out of the fastbins. Measured in one session on the
 PUMA's observer step at B = 1: 72 µs per call with the default, 45-47 µs with a cache of 1000-2000;
-the closed loop 0.21 against 0.15 s per simulated second.
+the closed loop 0.17-0.20 against 0.12-0.15 s per simulated second (runs alternated).
 
 glibc reads its tunables only when a process starts, hence the re-execution (same pid, same
 arguments, the environment plus ``GLIBC_TUNABLES``). ``nnosc`` and ``scripts/bench.py`` call
