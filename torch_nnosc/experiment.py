@@ -284,92 +284,90 @@ def closed_loop_run(
     held_seen = 0
     hold_before = controller.hold_failed_rows
     controller.hold_failed_rows = B > 1  # one robot's failed step must not stop the others
-    gc_was_enabled = gc.isenabled()
-    gc.disable()  # as in a real-time loop: collector passes over the run's many small tensors cost more than steps
-    try:
-        for k in range(n):
-            j = k - chunk_start
-            if j == _CHUNK:
-                finish_chunk(chunk_start, k)
-                chunk_start, j = k, 0
-            plant.ee_pose_into(p_act[k], R_chunk[j])
-            d = p_act[k] - p_des[k]
-            err = np.sqrt(np.einsum("bi,bi->b", d, d))
-            e_pos[k] = err
-            if not (err <= divergence_bound_m).all():  # NaN counts as over
-                new = ~(err <= divergence_bound_m) & (diverged_at == n)
-                if new.any():
-                    diverged_at[new] = k
-                    worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.inf
-                    message = (
-                        f"position error {worst * 1e3:.1f} mm exceeds the divergence bound "
-                        f"{divergence_bound_m * 1e3:.0f} mm at t = {k * dt:.3f} s (robots "
-                        f"{np.flatnonzero(diverged_at < n)[:8].tolist()})"
-                    )
-                if (diverged_at < n).all():
-                    status, done = "diverged", k
-                    break
-            try:
-                tau = controller.step_tensor(q, rows[k])
-            except NNOSCError as exc:  # a batch of one (or an error without rows): the run stops
-                status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
-                bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
-                diverged_at[[r for r in bad if diverged_at[r] == n]] = k
-                break
-            if controller.held_events != held_seen:  # a robot's step failed: it is held, the others go on
-                held_seen = controller.held_events
-                newly = controller.held_rows.cpu().numpy() & (diverged_at == n)
-                if newly.any():
-                    diverged_at[newly] = k
-                    message = (
-                        f"control step failed at t = {k * dt:.3f} s for robots {np.flatnonzero(newly)[:8].tolist()}"
-                    )
-                if (diverged_at < n).all():
-                    status, done = "diverged", k
-                    break
-            q_in = q
-            try:
-                q = plant.step(tau)
-            except NNOSCError as exc:
-                bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
-                diverged_at[[r for r in bad if diverged_at[r] == n]] = k
-                if B > 1 and exc.rows and not (diverged_at < n).all():
-                    # MuJoCo reset the diverged simulations and stepped the others: go on without them
-                    message = f"simulation of robots {exc.rows[:8]} diverged at t = {k * dt:.3f} s"
-                    q = plant.measure()
-                else:
+    # as in a real-time loop: collector passes over the run's many small tensors cost more than steps
+    with _collector_off():
+        try:
+            for k in range(n):
+                j = k - chunk_start
+                if j == _CHUNK:
+                    finish_chunk(chunk_start, k)
+                    chunk_start, j = k, 0
+                plant.ee_pose_into(p_act[k], R_chunk[j])
+                d = p_act[k] - p_des[k]
+                err = np.sqrt(np.einsum("bi,bi->b", d, d))
+                e_pos[k] = err
+                if not (err <= divergence_bound_m).all():  # NaN counts as over
+                    new = ~(err <= divergence_bound_m) & (diverged_at == n)
+                    if new.any():
+                        diverged_at[new] = k
+                        worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.inf
+                        message = (
+                            f"position error {worst * 1e3:.1f} mm exceeds the divergence bound "
+                            f"{divergence_bound_m * 1e3:.0f} mm at t = {k * dt:.3f} s (robots "
+                            f"{np.flatnonzero(diverged_at < n)[:8].tolist()})"
+                        )
+                    if (diverged_at < n).all():
+                        status, done = "diverged", k
+                        break
+                try:
+                    tau = controller.step_tensor(q, rows[k])
+                except NNOSCError as exc:  # a batch of one (or an error without rows): the run stops
                     status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
+                    bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
+                    diverged_at[[r for r in bad if diverged_at[r] == n]] = k
                     break
-            if q.dtype != c_dtype or q.device != c_device:
-                q = q.to(device=c_device, dtype=c_dtype)
-            plant.commanded_torque_into(tau_chunk[j + 1])
-            if q_chunk is not None:
-                plant.joint_positions_into(q_chunk[j])
-            if k % stride == 0:
-                i = k // stride
-                torque[i] = tau_chunk[j + 1]
-                scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
-                if has_nets:
-                    for name, value in controller.networks.weight_norms().items():
-                        arr = norms.setdefault(name, np.full((m, B), np.nan))
-                        arr[i] = value.detach().cpu().numpy()
-                        scalars[f"weights/{name}"] = float(arr[i].max())
-                logger.scalars(scalars, step_offset + k)
-            if model is not None and k % model_stride == 0:  # compared with the model in batches
-                truth, est = plant.ground_truth(), controller.last_terms
-                model_at.append(k // model_stride)
-                for name, value in zip(model_samples, (truth.q, truth.qd, est.g, est.M, est.tau), strict=True):
-                    model_samples[name].append(value.detach().to("cpu", torch.float64, copy=True))
-                if len(model_at) * B >= _MODEL_ROWS:
-                    compare_model()
-            if on_step is not None:
-                on_step(k, q_in)
-            if progress is not None and (k % progress_every == 0 or k == n - 1):
-                progress(k + 1, n, float(np.nanmax(err)) * 1e3)
-    finally:
-        controller.hold_failed_rows = hold_before
-        if gc_was_enabled:
-            gc.enable()
+                if controller.held_events != held_seen:  # a robot's step failed: it is held, the others go on
+                    held_seen = controller.held_events
+                    newly = controller.held_rows.cpu().numpy() & (diverged_at == n)
+                    if newly.any():
+                        diverged_at[newly] = k
+                        message = (
+                            f"control step failed at t = {k * dt:.3f} s for robots {np.flatnonzero(newly)[:8].tolist()}"
+                        )
+                    if (diverged_at < n).all():
+                        status, done = "diverged", k
+                        break
+                q_in = q
+                try:
+                    q = plant.step(tau)
+                except NNOSCError as exc:
+                    bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
+                    diverged_at[[r for r in bad if diverged_at[r] == n]] = k
+                    if B > 1 and exc.rows and not (diverged_at < n).all():
+                        # MuJoCo reset the diverged simulations and stepped the others: go on without them
+                        message = f"simulation of robots {exc.rows[:8]} diverged at t = {k * dt:.3f} s"
+                        q = plant.measure()
+                    else:
+                        status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
+                        break
+                if q.dtype != c_dtype or q.device != c_device:
+                    q = q.to(device=c_device, dtype=c_dtype)
+                plant.commanded_torque_into(tau_chunk[j + 1])
+                if q_chunk is not None:
+                    plant.joint_positions_into(q_chunk[j])
+                if k % stride == 0:
+                    i = k // stride
+                    torque[i] = tau_chunk[j + 1]
+                    scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
+                    if has_nets:
+                        for name, value in controller.networks.weight_norms().items():
+                            arr = norms.setdefault(name, np.full((m, B), np.nan))
+                            arr[i] = value.detach().cpu().numpy()
+                            scalars[f"weights/{name}"] = float(arr[i].max())
+                    logger.scalars(scalars, step_offset + k)
+                if model is not None and k % model_stride == 0:  # compared with the model in batches
+                    truth, est = plant.ground_truth(), controller.last_terms
+                    model_at.append(k // model_stride)
+                    for name, value in zip(model_samples, (truth.q, truth.qd, est.g, est.M, est.tau), strict=True):
+                        model_samples[name].append(value.detach().to("cpu", torch.float64, copy=True))
+                    if len(model_at) * B >= _MODEL_ROWS:
+                        compare_model()
+                if on_step is not None:
+                    on_step(k, q_in)
+                if progress is not None and (k % progress_every == 0 or k == n - 1):
+                    progress(k + 1, n, float(np.nanmax(err)) * 1e3)
+        finally:
+            controller.hold_failed_rows = hold_before
     # a break leaves step `done` with a recorded pose but without a torque
     last = n if status == "ok" else done
     finish_chunk(chunk_start, last, min(done + 1, n) - chunk_start if status != "ok" else None)
