@@ -14,7 +14,8 @@ Sections (``--only`` picks some):
 * ``ops``: arithmetic operations per control cycle of the four networks (paper section 7).
 
 The ratios ``observer_step_us / anchor_osc_step_us`` and ``plant_step_us / bare_mj_step_us`` are
-taken from figures measured in this run. Compiled kernels are cached (first run of a
+taken from figures measured in this run; the JSON's ``machine`` names the library versions and the
+CPU (:func:`torch_nnosc._machine.describe`). Compiled kernels are cached (first run of a
 configuration compiles for 20-40 s, outside the timings). Like ``nnosc``, the script re-executes
 itself once with glibc's per-thread cache enlarged (:mod:`torch_nnosc._malloc`; the JSON's
 ``machine.glibc_tunables``); ``TORCH_NNOSC_TUNE_MALLOC=0`` measures glibc's defaults.
@@ -28,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from torch_nnosc._io import atomic_write_text
+from torch_nnosc._machine import describe
 from torch_nnosc.build import build_controller, build_trajectory
 from torch_nnosc.config import load_config
 from torch_nnosc.experiment import Experiment
@@ -66,12 +67,7 @@ def median_us(fn, calls: int, repeats: int = 7, warmup: int = 20) -> float:
 
 def machine() -> dict:
     return {
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "mujoco": mujoco.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
+        **describe(),  # versions, CPU model and its vector instruction set (cpu_capability)
         "glibc_tunables": malloc_tunables(),  # None: glibc's defaults (TORCH_NNOSC_TUNE_MALLOC=0, or not glibc)
     }
 

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from torch_nnosc.config import load_config
 from torch_nnosc.errors import TrajectoryError
@@ -245,6 +246,7 @@ def test_table1_structure():
     assert len(obs["passes"]) == 1 and len(result["controllers"]["lagrangian"]["passes"]) == 0
     assert obs["measured"]["max_pos_mm"] == obs["max_pos_mm"]
     assert json.loads(json.dumps(result))["controllers"]["lagrangian"]["type"] == "lagrangian"
+    assert result["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
 
 
 def test_run_metrics_round_trip_through_plain_data():

@@ -18,7 +18,19 @@ PACKAGE = Path(torch_nnosc.__file__).resolve().parent
 # low (0) to high; an import may go to its own layer or a lower one, never up
 LAYERS = [
     # helpers, types
-    {"__init__", "_checks", "_io", "_malloc", "errors", "choices", "targets", "specs", "linalg", "friction"},
+    {
+        "__init__",
+        "_checks",
+        "_io",
+        "_machine",
+        "_malloc",
+        "errors",
+        "choices",
+        "targets",
+        "specs",
+        "linalg",
+        "friction",
+    },
     {"robot"},
     {"kinematics", "dynamics", "ik", "sim"},
     {"networks", "laws", "observer", "filters", "trajectory", "stability", "_kernel", "_decompositions"},

@@ -70,7 +70,7 @@ def _source_digest() -> str:
 
 
 # Small steps take their intermediates from one pooled allocation per call: at B = 1 the
-# malloc/free of the step's ~60 small tensors cost more than its arithmetic (one process,
+# malloc/free of the step's ~100 small intermediates cost more than its arithmetic (one process,
 # interleaved: 72 µs per call unpooled, 67 pooled). The outputs keep a storage each (pooled too, the
 # call took 56 µs, but every output was then a view of one storage: a torque kept by the caller held
 # all of them, and a saved state dict did not load back). Large steps keep Inductor's per-buffer

@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ._machine import describe
 from .build import build_controller, build_plant, build_trajectory
 from .config import ExperimentConfig, config_to_dict
 from .controllers import TaskSpaceController
@@ -561,11 +562,13 @@ def run_table1(
     """Warm up and measure every controller of ``configs`` (name -> config); Table 1 as a dict.
 
     Returns ``{"controllers": {name: {"max_pos_mm", "max_ori_deg", "rms_pos_mm", "status",
-    "payload", "measured": metrics, "passes": [metrics, ...]}}, "paper": PAPER_TABLE1, "wall_seconds": s}``.
+    "payload", "measured": metrics, "passes": [metrics, ...]}}, "paper": PAPER_TABLE1, "machine":
+    versions and CPU (:func:`torch_nnosc._machine.describe`), "wall_seconds": s}``.
     Learning controllers get ``warmup.passes`` passes; the Lagrangian baseline (nothing to learn)
     goes straight to its measured run.
     """
-    out: dict = {"controllers": {}, "paper": PAPER_TABLE1}
+    # the maxima depend on the CPU's instruction set (summation order): the file says which one
+    out: dict = {"controllers": {}, "paper": PAPER_TABLE1, "machine": describe()}
     wall0 = time.perf_counter()
     for name, cfg in configs.items():
         exp = Experiment(cfg)
