@@ -80,6 +80,7 @@ def test_train_writes_checkpoints_metrics_and_tensorboard(trained):
     metrics = json.loads((out / "metrics.json").read_text())
     assert len(metrics["passes"]) == 2 and all(p["status"] == "ok" for p in metrics["passes"])
     assert metrics["config"]["controller"]["compile"] is False and metrics["config"]["warmup"]["seconds"] == 0.2
+    assert metrics["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     ckpt = load_checkpoint(out / "last.pt")
     assert ckpt["pass_index"] == 1 and ckpt["package_version"] and ckpt["robot"] == "puma560"
     torch.testing.assert_close(
@@ -114,6 +115,7 @@ def test_eval_writes_metrics_and_figures(trained, tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["metrics"]["status"] == "ok" and metrics["metrics"]["max_pos_mm"] > 0
     assert metrics["metrics"]["seconds"] == pytest.approx(0.3) and metrics["adapt"] is True
+    assert metrics["machine"]["torch"] == torch.__version__
     assert json.loads((tmp_path / "extra.json").read_text()) == metrics
     for name in (
         "fig4_path_xy.png",

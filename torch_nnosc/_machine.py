@@ -4,8 +4,8 @@ The maxima of Table 1 (and of any long adaptive run) depend on the order of floa
 summation, and that order depends on the instruction set that torch's CPU kernels dispatch to and
 that the compiled control step is generated for (AVX2, AVX-512, ...): the same code and libraries
 gave 1.28 mm / 0.043° on one machine and 1.24 mm / 0.052° on an AVX2-only one (README, "On the
-printed digits"). Results files (``nnosc compare --json``, ``scripts/bench.py --json``) record
-:func:`describe` beside their figures.
+printed digits"). Results files (``metrics.json`` of ``nnosc train`` and ``nnosc eval``, ``nnosc
+compare --json``, ``scripts/bench.py --json``) record :func:`describe` beside their figures.
 """
 
 from __future__ import annotations

@@ -125,6 +125,7 @@ def _stability_note(exp) -> None:
 # --- train --------------------------------------------------------------------------------------
 def cmd_train(args) -> int:
     from ._io import atomic_write_json, ensure_dir
+    from ._machine import describe
     from .checkpoint import load_controller, save_checkpoint
     from .config import config_to_dict, load_config
     from .experiment import Experiment, RunMetrics
@@ -191,11 +192,12 @@ def cmd_train(args) -> int:
     )
     _compile_note(cfg)
     wall0 = time.perf_counter()
+    machine = describe()  # the passes' maxima depend on the CPU (README, "On the printed digits")
 
     def on_pass(i, rec):
         bar.close()
         history.append(rec.metrics.to_dict())
-        atomic_write_json(out / "metrics.json", {"config": config_to_dict(cfg), "passes": history})
+        atomic_write_json(out / "metrics.json", {"config": config_to_dict(cfg), "passes": history, "machine": machine})
         log.info(_metrics_line(i, rec.metrics))
         if rec.metrics.status != "ok":  # keep the last good checkpoint; the diverged weights are not saved
             log.error(
@@ -256,6 +258,7 @@ def _model_line(label: str, e: dict) -> None:
 
 def cmd_eval(args) -> int:
     from ._io import atomic_write_json, ensure_dir, ensure_file_target
+    from ._machine import describe
     from .checkpoint import load_controller
     from .config import config_to_dict
     from .experiment import Experiment, format_table1, table_row
@@ -336,6 +339,7 @@ def cmd_eval(args) -> int:
         "adapt": not args.no_adapt,
         "metrics": m.to_dict(),
         "config": config_to_dict(cfg),
+        "machine": describe(),
     }
     if adaptive is not None:
         metrics["adaptive_metrics"] = adaptive.to_dict()
