@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib.metadata
 import logging
 import os
 import platform
@@ -36,6 +35,7 @@ from torch import nn
 from . import __version__
 from ._decompositions import step_decompositions
 from ._io import cache_dir
+from ._machine import cpuinfo, distribution_version
 
 __all__ = ["Kernel"]
 
@@ -43,23 +43,14 @@ log = logging.getLogger(__name__)
 
 
 def _cpu_flags() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith(("flags", "Features")):
-                    return hashlib.sha256(line.encode()).hexdigest()[:16]
-    except OSError:
-        pass
-    return platform.processor()
+    flags = cpuinfo("flags", "Features")  # x86, ARM
+    return hashlib.sha256(flags.encode()).hexdigest()[:16] if flags is not None else platform.processor()
 
 
 @functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
     """A digest of the package's source: any change to the code invalidates every cached kernel."""
-    try:  # its FK and Jacobian are traced into the kernels
-        pk_version = importlib.metadata.version("pytorch-kinematics")
-    except importlib.metadata.PackageNotFoundError:
-        pk_version = "?"
+    pk_version = distribution_version("pytorch-kinematics") or "?"  # its FK and Jacobian are traced in
     # the compiled code is specific to the instruction set too: a cache shared between machines
     h = hashlib.sha256(f"{torch.__version__}|{__version__}|{pk_version}|{platform.machine()}|{_cpu_flags()}".encode())
     root = Path(str(resources.files("torch_nnosc")))

@@ -14,26 +14,28 @@ import importlib.metadata
 import os
 import platform
 
-__all__ = ["describe"]
+__all__ = ["cpuinfo", "describe", "distribution_version"]
 
 
-def _version(distribution: str) -> str | None:
+def distribution_version(distribution: str) -> str | None:
+    """The installed version of ``distribution`` (a pip name), or None if it is not installed."""
     try:
         return importlib.metadata.version(distribution)
     except importlib.metadata.PackageNotFoundError:
         return None
 
 
-def _cpu_model() -> str:
-    """The CPU's model name from ``/proc/cpuinfo`` (Linux), else what ``platform`` knows."""
+def cpuinfo(*keys: str) -> str | None:
+    """The value of the first ``/proc/cpuinfo`` line that starts with one of ``keys``; None where
+    there is no such line or file (not Linux)."""
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
-                if line.startswith(("model name", "Model")):
+                if line.startswith(keys):
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
 
 
 def describe() -> dict:
@@ -48,11 +50,11 @@ def describe() -> dict:
     return {
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "mujoco": _version("mujoco"),
-        "pytorch_kinematics": _version("pytorch-kinematics"),
-        "numpy": _version("numpy"),
+        "mujoco": distribution_version("mujoco"),
+        "pytorch_kinematics": distribution_version("pytorch-kinematics"),
+        "numpy": distribution_version("numpy"),
         "torch_nnosc": __version__,
-        "cpu": _cpu_model(),
+        "cpu": cpuinfo("model name", "Model") or platform.processor() or platform.machine(),
         "architecture": platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpus": os.cpu_count(),
