@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import nn
 
-from torch_nnosc._kernel import Kernel
+from torch_nnosc._kernel import Kernel, _stack_wrapper
 from torch_nnosc.build import build_controller, build_plant, build_trajectory
 from torch_nnosc.config import load_config
 from torch_nnosc.controllers import NNObserverController
@@ -107,18 +107,15 @@ def test_the_other_compiled_controllers_give_the_eager_torques(name):
 
 @pytest.mark.slow
 def test_a_compiled_controllers_state_dict_saves_and_loads(tmp_path, home_q):
-    """After compiled steps (at B = 1 the kernel pools its intermediates), the torques and ``last``
-    hold storages of their own, and torch.save of the state dict (float and bool buffers written by
-    the kernel) works and loads back with weights_only into an eager controller, value for value."""
+    """After compiled steps (at B = 1 the kernel keeps its intermediates on the stack and commits
+    the new state into the buffers in place), torch.save of the state dict (float and bool buffers
+    written by the kernel) works and loads back with weights_only into an eager controller, value
+    for value."""
     compiled = build_controller(load_config("nn_observer"))
     target = _rest_target(home_q)
     for k in range(3):
-        tau = compiled(home_q + 1e-4 * k, target)
+        compiled(home_q + 1e-4 * k, target)
     assert compiled.compiled
-    # what the caller keeps holds its own storage, not a pool of the step's outputs
-    assert tau.untyped_storage().nbytes() == tau.numel() * tau.element_size()
-    s = compiled.last["s"]
-    assert s.untyped_storage().nbytes() == s.numel() * s.element_size()
     path = tmp_path / "state.pt"
     torch.save(compiled.state_dict(), path)
     loaded = torch.load(path, weights_only=True)
@@ -126,6 +123,31 @@ def test_a_compiled_controllers_state_dict_saves_and_loads(tmp_path, home_q):
     eager.load_state_dict(loaded)
     for key, value in compiled.state_dict().items():
         assert torch.equal(eager.state_dict()[key], value), key
+
+
+@pytest.mark.slow
+def test_what_a_compiled_step_returns_is_not_rewritten_by_the_next_one(home_q):
+    """AOTInductor returns a stack-allocated output through a thread-local tensor that the next call
+    overwrites; the kernel keeps its outputs on the heap. So the torque and the ``last`` signals of
+    one call keep their values through the next call, the torque holds a storage of its own, and the
+    state buffers stay the same tensors, updated in place."""
+    assert _stack_wrapper() is not None  # this torch compiles small steps with stack intermediates
+    compiled = build_controller(load_config("nn_observer"))
+    target = _rest_target(home_q)
+    tau = compiled(home_q, target)
+    tau = compiled(home_q + 1e-4, target)
+    assert compiled.compiled
+    assert tau.untyped_storage().nbytes() == tau.numel() * tau.element_size()
+    last = compiled.last
+    kept_tau, kept = tau.clone(), {k: v.clone() for k, v in last.items()}
+    W = compiled.networks.nets["g"].W
+    W_before = W.clone()
+    tau_next = compiled(home_q + 3e-4, target)
+    assert not torch.equal(tau_next, kept_tau) and not torch.equal(compiled.last["s"], kept["s"])
+    assert torch.equal(tau, kept_tau)
+    for key, value in last.items():
+        assert torch.equal(value, kept[key]), key
+    assert compiled.networks.nets["g"].W is W and not torch.equal(W, W_before)
 
 
 class _Unexportable(nn.Module):

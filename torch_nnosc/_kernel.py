@@ -19,6 +19,8 @@ eagerly, with a warning, and computes the same thing.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import functools
 import hashlib
 import logging
@@ -60,14 +62,80 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-# Small steps take their intermediates from one pooled allocation per call: at B = 1 the
-# malloc/free of the step's ~100 small intermediates cost more than its arithmetic (one process,
-# interleaved: 72 µs per call unpooled, 67 pooled). The outputs keep a storage each (pooled too, the
-# call took 56 µs, but every output was then a view of one storage: a torque kept by the caller held
-# all of them, and a saved state dict did not load back). Large steps keep Inductor's per-buffer
-# allocations, which the allocator recycles.
-_POOL_BELOW_BYTES = 256 * 1024
-_POOLED = {"memory_planning": True, "memory_pool": "intermediates"}
+# At B = 1 a step's cost was mostly its buffers, not its arithmetic: ~100 intermediates and ~120
+# views of them, each a heap tensor made and freed per call (one process, interleaved: 62-84 µs a
+# call with them in one pooled allocation, 15 µs with all of them on the stack). Small steps
+# therefore take their intermediates as stack arrays (AOTInductor's ArrayRefTensor); the outputs
+# stay heap tensors of their own (see _StackWrapper). Large steps keep Inductor's per-buffer heap
+# allocations, which the allocator recycles (and a stack of their size would overflow).
+_STACK_BELOW_BYTES = 256 * 1024
+_POOLED = {"memory_planning": True, "memory_pool": "intermediates"}  # if the stack wrapper is missing
+
+
+@functools.lru_cache(maxsize=1)
+def _stack_wrapper():
+    """AOTInductor's stack-allocating CPU wrapper, told to keep graph outputs on the heap, or None
+    where this torch lacks the internals it builds on (then small steps pool their intermediates)."""
+    try:
+        from torch._inductor import ir
+        from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
+        from torch._inductor.virtualized import V
+    except ImportError:
+        return None
+
+    class _StackWrapper(CppWrapperCpuArrayRef):
+        # Inductor returns a stack-allocated output through a thread-local tensor that the next
+        # call overwrites: a torque kept by the caller would change under it. Outputs (and every
+        # buffer they view) are therefore heap tensors; with in-place and freed-buffer reuse off
+        # (see _stack_codegen), no intermediate's stack array can become an output either.
+        @staticmethod
+        def create(is_subgraph, subgraph_name, parent_wrapper, partition_signatures=None):
+            return _StackWrapper()
+
+        def can_stack_allocate_buffer(self, buffer):
+            return super().can_stack_allocate_buffer(buffer) and buffer.get_name() not in self._output_storages()
+
+        def _output_storages(self) -> set[str]:
+            names: set[str] = set()
+            for node in V.graph.graph_outputs:
+                while isinstance(node, ir.IRNode):  # an output, the view it is, the buffer below
+                    with contextlib.suppress(AttributeError, NotImplementedError):
+                        names.add(node.get_name())
+                    node = getattr(node, "data", None)
+            return names
+
+    return _StackWrapper
+
+
+@contextlib.contextmanager
+def _stack_codegen():
+    """Compile with the step's intermediates on the stack (outputs on the heap), or pooled."""
+    wrapper = _stack_wrapper()
+    try:
+        from torch._inductor.codegen import common
+
+        common.init_backend_registration()
+        registered = common.device_codegens["cpu"]
+    except (ImportError, AttributeError, KeyError):
+        wrapper = None
+    if wrapper is None:
+        with torch._inductor.config.patch(_POOLED):
+            yield
+        return
+    # the wrapper class is chosen per device from this registry: ours for this compilation only
+    common.device_codegens["cpu"] = dataclasses.replace(registered, cpp_wrapper_codegen=wrapper)
+    try:
+        with torch._inductor.config.patch(
+            {
+                "aot_inductor.allow_stack_allocation": True,
+                "inplace_buffers": False,
+                "allow_buffer_reuse": False,
+                "fx_graph_cache": False,  # its key does not see the wrapper class
+            }
+        ):
+            yield
+    finally:
+        common.device_codegens["cpu"] = registered
 
 
 class Kernel:
@@ -143,8 +211,9 @@ class Kernel:
                     try:
                         with warnings.catch_warnings():
                             warnings.simplefilter("ignore")
-                            small = sum(a.numel() * a.element_size() for a in args) < _POOL_BELOW_BYTES
-                            with torch._inductor.config.patch(_POOLED if small else {}):
+                            small = sum(a.numel() * a.element_size() for a in args) < _STACK_BELOW_BYTES
+                            cpu = all(a.device.type == "cpu" for a in args)
+                            with _stack_codegen() if small and cpu else contextlib.nullcontext():
                                 torch._inductor.aoti_compile_and_package(exported, package_path=tmp)
                     finally:
                         inductor_log.setLevel(level)

@@ -10,13 +10,15 @@ None of them receives the plant's true velocity, its friction or its payload. Th
 controllers adapt their weights every call while ``controller.adapt`` is true (default).
 
 Each call runs one pure *step function* of tensors — state and gains in, torques, new state and
-signals out — and then commits the new state. Before committing, ``forward`` checks the step's
-flags: a non-finite reading raises :class:`~torch_nnosc.errors.NonFiniteError`, a Jacobian near a
-singularity :class:`~torch_nnosc.errors.SingularityError`, a non-finite torque or state
-:class:`~torch_nnosc.errors.NonFiniteError` — and in every case the weights and the observer are
-left as they were. With ``compile=True`` the step is compiled ahead of time (AOTInductor, see
-:mod:`torch_nnosc._kernel`); eagerly it computes the same. :attr:`~TaskSpaceController.last`
-keeps the step's signals for logging and tests.
+signals out — and its flags: a non-finite reading, a Jacobian near a singularity, a non-finite
+torque or state. The same call then commits the new state into the state buffers in place, but
+only if no robot was flagged (or, for a batch run with ``hold_failed_rows``, in the robots that were
+not). ``forward`` then raises for a flag — :class:`~torch_nnosc.errors.NonFiniteError` for a
+non-finite reading, torque or state, :class:`~torch_nnosc.errors.SingularityError` near a
+singularity — and in every case the weights and the observer are left as they were. With
+``compile=True`` the step is compiled ahead of time (AOTInductor, see :mod:`torch_nnosc._kernel`);
+eagerly it computes the same. :attr:`~TaskSpaceController.last` keeps the step's signals for
+logging and tests.
 
 Every gain may differ per robot (a leading batch dimension, see :mod:`torch_nnosc.specs`).
 
@@ -29,6 +31,7 @@ The Lagrangian baseline knows M(q) and uses the dynamically consistent one, ``I 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -246,26 +249,49 @@ def _lagrangian_step(kin: Kinematics, dyn: RigidBodyDynamics, c: _Static, q, pd,
     return tau, new, signals, [q, pd, Rd, vd, ad]
 
 
-class _StepModule(nn.Module):
-    """The exportable form of a step: ``forward(q, pd, Rd, vd, ad, *state, *params)`` returns
-    ``(tau, *new_state, *signals, flags)`` in the orders of the controller's name lists."""
+def _commit(names, old: tuple, new: dict, commit: torch.Tensor) -> None:
+    """Write the new state into the state tensors ``old`` in place, in the rows where ``commit (B,)``."""
+    for name, buf in zip(names, old, strict=True):
+        value = new[name]
+        dim = 1 if name.endswith("stages") else 0  # filter stages are (order, B, n)
+        mask = commit.view(*([1] * dim), -1, *([1] * (value.ndim - dim - 1)))
+        buf.copy_(torch.where(mask, value, buf))
 
-    def __init__(self, fn, static: _Static, modules: dict[str, nn.Module], state_names, param_names, signal_names):
+
+class _StepModule(nn.Module):
+    """The exportable form of a step: ``forward(q, pd, Rd, vd, ad, hold, *state, *params)``.
+
+    Runs the pure step function, checks its flags and commits its new state into the ``state``
+    tensors in place: in every row when no row is flagged, else — with ``hold`` (a 0-d bool
+    tensor) — in the rows that are not, or in none. Returns ``(tau, signals, flags, failed)``:
+    ``tau (B, n)`` (zero in flagged rows), the signals flattened into one ``(B, Σ)`` tensor in the
+    order of ``signal_names`` (one output instead of sixteen: every output is a tensor made per
+    call), ``flags (B,)`` int32 (``_flags``) and ``failed``, a 0-d bool (any row flagged).
+    """
+
+    def __init__(self, fn, static: _Static, modules: dict[str, nn.Module], state_names, param_names, signals):
         super().__init__()
         self.fn, self.static = fn, static
         self.parts = nn.ModuleDict(modules)
-        self.state_names, self.param_names, self.signal_names = state_names, param_names, signal_names
+        self.state_names, self.param_names = state_names, param_names
+        self.signals = signals  # ((name, trailing shape), ...)
 
-    def forward(self, q, pd, Rd, vd, ad, *tensors):
+    def forward(self, q, pd, Rd, vd, ad, hold, *tensors):
         ns = len(self.state_names)
         state = dict(zip(self.state_names, tensors[:ns], strict=False))
         params = dict(zip(self.param_names, tensors[ns:], strict=False))
         tau, new, signals, inputs = self.fn(*self.parts.values(), self.static, q, pd, Rd, vd, ad, state, params)
-        new_state = [new[k] for k in self.state_names]
         # batch-first floating state (filter stages follow from the finite reading)
         checked = [tau, *(new[k] for k in self.state_names if new[k].is_floating_point() and not k.endswith("stages"))]
         flags = _flags(signals["sigma"], self.static.min_singular_value, inputs, checked)
-        return (tau, *new_state, *(signals[k] for k in self.signal_names), flags)
+        ok = flags == 0
+        _commit(self.state_names, tensors[:ns], new, ok & (hold | ok.all()))
+        B = q.shape[0]
+        for name, shape in self.signals:  # traced once: a layout that `last` would misread fails here
+            if tuple(signals[name].shape) != (B, *shape):
+                raise ShapeError(f"signal {name}: shape {tuple(signals[name].shape)}, expected {(B, *shape)}")
+        packed = torch.cat([signals[name].reshape(B, -1) for name, _ in self.signals], dim=1)
+        return torch.where(ok.unsqueeze(-1), tau, torch.zeros_like(tau)), packed, flags, ~ok.all()
 
 
 # --- the controllers ------------------------------------------------------------------------------
@@ -296,7 +322,8 @@ class TaskSpaceController(nn.Module):
             raise ShapeError(f"{self.robot.name} has {self.n_dof} joints: a 6-D task needs at least 6")
         self.kinematics = Kinematics(self.robot, dtype=dtype, device=device)
         self.compile = bool(compile)
-        self._last: tuple = ()
+        self._last_packed: torch.Tensor | None = None  # the last call's signals, (B, Σ); see `last`
+        self._last_views: dict[str, torch.Tensor] | None = None
         self._active: Kernel | None = None  # the kernel for the current adapt / dtype / device
         self._state_slots: list[tuple[nn.Module, str, str]] = []  # (module, buffer, kernel name)
         self._param_slots: list[tuple[nn.Module, str, str]] = []
@@ -308,6 +335,9 @@ class TaskSpaceController(nn.Module):
         self.register_buffer(
             "held_rows", torch.zeros(self.batch_size, dtype=torch.bool, device=device), persistent=False
         )
+        # the step's `hold` argument, on the controller's device
+        self.register_buffer("_hold_on", torch.tensor(True, device=device), persistent=False)
+        self.register_buffer("_hold_off", torch.tensor(False, device=device), persistent=False)
         if self.robot.is_redundant:
             B, n = self.batch_size, self.n_dof
             self.posture_filter = BackwardDifferenceFilter(
@@ -383,10 +413,28 @@ class TaskSpaceController(nn.Module):
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
         return super()._apply(fn, recurse)
 
+    def signal_shapes(self) -> tuple[tuple[str, tuple[int, ...]], ...]:
+        """``(name, trailing shape)`` of each signal in ``SIGNALS``: ``last[name]`` is ``(B, *shape)``."""
+        n = self.n_dof
+        shapes = {"qhat_dot": (n,), "J": (6, n), "p": (3,), "R": (3, 3), "M_hat": (6, 6), "B_hat": (6, 6), "sigma": ()}
+        return tuple((name, shapes.get(name, (6,))) for name in self.SIGNALS)
+
     @property
     def last(self) -> dict[str, torch.Tensor]:
-        """The signals of the last call (``s``, ``F``, ``J``, ... see ``SIGNALS``), for logging and tests."""
-        return dict(zip(self.SIGNALS, self._last, strict=False))
+        """The signals of the last successful call (``s``, ``F``, ``J``, ... see ``SIGNALS`` and
+        :meth:`signal_shapes`), for logging and tests: views of one tensor the call returned, which
+        later calls leave as it is. Empty before the first call."""
+        if self._last_views is None:
+            packed = self._last_packed
+            if packed is None:
+                return {}
+            views, start = {}, 0
+            for name, shape in self.signal_shapes():
+                width = math.prod(shape)
+                views[name] = packed[:, start : start + width].unflatten(1, shape) if shape else packed[:, start]
+                start += width
+            self.__dict__["_last_views"] = views
+        return dict(self._last_views)
 
     @property
     def compiled(self) -> bool:
@@ -474,32 +522,22 @@ class TaskSpaceController(nn.Module):
         the same checks of the step's flags and the same errors."""
         state = [m._buffers[b] for m, b, _ in self._state_slots]
         params = [m._buffers[b] for m, b, _ in self._param_slots]
+        hold = self._buffers["_hold_on" if self.hold_failed_rows else "_hold_off"]
         with torch.no_grad():
-            # the only argument shape that varies between calls is the target's batch (1 or B)
-            out = self._kernel()(target.p.shape[0], q, *target, *state, *params)
-        flags = out[-1]
-        ns = len(state)
-        if bool(flags.any()):
+            # the only argument shape that varies between calls is the target's batch (1 or B);
+            # the step commits its new state into `state` itself (none of it when a row failed,
+            # unless held: then the rows that did not)
+            tau, packed, flags, failed = self._kernel()(target.p.shape[0], q, *target, hold, *state, *params)
+        if failed:
             if not self.hold_failed_rows:
                 self._raise_for(flags, q, target)
-            return self._commit_healthy_rows(flags, out, state, ns)
-        for (module, buffer, _), value in zip(self._state_slots, out[1 : 1 + ns], strict=False):
-            module._buffers[buffer] = value
-        self.__dict__["_last"] = out[1 + ns : -1]  # plain attribute: nn.Module.__setattr__ is slow
-        return out[0]
-
-    def _commit_healthy_rows(self, flags: torch.Tensor, out: tuple, state: list, ns: int) -> torch.Tensor:
-        """``hold_failed_rows``: the rows whose step was flagged keep their state and get zero torque."""
-        ok = flags == 0
-        for (module, buffer, name), value, old in zip(self._state_slots, out[1 : 1 + ns], state, strict=True):
-            dim = 1 if name.endswith("stages") else 0  # filter stages are (order, B, n)
-            mask = ok.view(*([1] * dim), -1, *([1] * (value.ndim - dim - 1)))
-            module._buffers[buffer] = torch.where(mask, value, old)
-        self.held_rows |= ~ok
-        self.__dict__["held_events"] = self.held_events + 1
-        self.__dict__["_last"] = out[1 + ns : -1]
-        tau = out[0]
-        return torch.where(ok[:, None], tau, torch.zeros_like(tau))
+            # held: the flagged rows kept their state and got zero torque
+            self.held_rows |= flags != 0
+            self.__dict__["held_events"] = self.held_events + 1
+        # plain attributes: nn.Module.__setattr__ is slow
+        self.__dict__["_last_packed"] = packed
+        self.__dict__["_last_views"] = None
+        return tau
 
     def _raise_for(self, flags: torch.Tensor, q: torch.Tensor, target: TaskTarget) -> None:
         """Raise the error of the first kind of flag set; ``exc.rows`` lists the batch rows concerned."""
@@ -618,9 +656,9 @@ class _NNController(TaskSpaceController):
     @property
     def last_terms(self) -> TermOutputs | None:
         """The four estimates of the last call (for comparison with the model)."""
-        if not self._last:
-            return None
         last = self.last
+        if not last:
+            return None
         return TermOutputs(last["M_hat"], last["B_hat"], last["g_hat"], last["tau_hat"], {})
 
     def reset_weights(self, init: str = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
@@ -730,7 +768,7 @@ class NNObserverController(_NNController):
             {"kinematics": self.kinematics},
             [n for *_, n in self._state_slots],
             [n for *_, n in self._param_slots],
-            self.SIGNALS,
+            self.signal_shapes(),
         )
 
     def reset(self) -> None:
@@ -812,7 +850,7 @@ class NNFilteredController(_NNController):
             {"kinematics": self.kinematics},
             [n for *_, n in self._state_slots],
             [n for *_, n in self._param_slots],
-            self.SIGNALS,
+            self.signal_shapes(),
         )
 
     def reset(self) -> None:
@@ -893,7 +931,7 @@ class LagrangianController(TaskSpaceController):
             {"kinematics": self.kinematics, "dynamics": self.dynamics},
             [n for *_, n in self._state_slots],
             [n for *_, n in self._param_slots],
-            self.SIGNALS,
+            self.signal_shapes(),
         )
 
     def reset(self) -> None:

@@ -358,16 +358,15 @@ def record_run(exp: Experiment, seconds: float, path: str = "", progress=None) -
         "J": np.zeros((n, B, 6, nq)),
         "tau": np.zeros((n, B, nq)),
     }
-    names = ctrl.SIGNALS
-    idx = {k: names.index(k) for k in ("qhat_dot", "xhat_dot", "J")}
-    idx["x0_dot"] = names.index("x0_dot") if "x0_dot" in names else idx["xhat_dot"]  # filtered: B̂x sees x̂̇
+    source = {k: k for k in ("qhat_dot", "xhat_dot", "J")}
+    source["x0_dot"] = "x0_dot" if "x0_dot" in ctrl.SIGNALS else "xhat_dot"  # filtered: B̂x sees x̂̇
     done = [0]
 
     def on_step(k: int, q: torch.Tensor) -> None:
-        last = ctrl._last
+        last = ctrl.last
         arrays["q"][k] = q.cpu().numpy()
-        for key in ("qhat_dot", "xhat_dot", "x0_dot", "J"):
-            arrays[key][k] = last[idx[key]].cpu().numpy()
+        for key, name in source.items():
+            arrays[key][k] = last[name].cpu().numpy()
         plant.applied_torque_into(arrays["tau"][k])
         done[0] = k + 1
 
