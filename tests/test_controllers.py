@@ -109,6 +109,36 @@ def test_one_call_shape_for_all_three(name):
         c(bad, target)
 
 
+@pytest.mark.parametrize("name", PRESETS)
+def test_forwards_fast_path_and_its_general_path_give_the_same_torques(name):
+    """Contiguous tensors of the controller's dtype and shapes go to the kernel as they are; every
+    other form (numpy, a transposed view, a Parameter, a tuple target, a target of mixed batches, a
+    list) takes the converting path. Two copies fed the same readings, one in each form, give the same torques
+    and end with the same state."""
+    _, fast, plant, traj, path = _setup(name, batch=2)
+    slow = copy.deepcopy(fast)
+    q = plant.reset(path.q[0])
+    fast.reset()
+    slow.reset()
+    targets = traj.sample(torch.arange(6) * 1e-3)
+    forms = [
+        lambda q, t: (q.numpy(), t),
+        lambda q, t: (q.T.contiguous().T, t),  # a transposed view: not contiguous
+        lambda q, t: (torch.nn.Parameter(q.clone(), requires_grad=False), t),
+        lambda q, t: (q, tuple(t)),
+        lambda q, t: (q, TaskTarget(t.p.expand(2, 3), t.R, t.xd_dot, t.xd_ddot)),  # batches 2 and 1
+        lambda q, t: (q.tolist(), t),
+    ]
+    for k, form in enumerate(forms):
+        t = targets.row(k, 1)
+        q_slow, t_slow = form(q, t)
+        assert fast._inputs_ready(q, t) and not slow._inputs_ready(q_slow, t_slow)
+        tau = fast(q, t)
+        torch.testing.assert_close(slow(q_slow, t_slow), tau, rtol=0, atol=0)
+        q = plant.step(tau)
+    _assert_same_state(_state(fast), _state(slow))
+
+
 def test_controllers_hold_no_plant():
     """A controller sees encoder readings only: no Plant object anywhere in its module tree."""
     for name in PRESETS:

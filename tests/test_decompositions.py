@@ -7,8 +7,10 @@ from torch_nnosc._decompositions import (
     bmm_as_sum,
     cholesky_ex_unrolled,
     cholesky_inverse_unrolled,
+    cumsum_unrolled,
     step_decompositions,
 )
+from torch_nnosc.kinematics import jacobian_dot_from_jacobian
 from torch_nnosc.linalg import jacobian_inverse_tensor, spd_inverse
 
 
@@ -131,3 +133,33 @@ def test_spd_inverse_through_the_table_keeps_nan_for_an_indefinite_row():
     out = torch.export.export(Inverse(), (A,)).run_decompositions(step_decompositions()).module()(A)
     torch.testing.assert_close(out[0], torch.linalg.inv(A[0]), rtol=1e-10, atol=1e-12)
     assert bool(torch.isnan(out[1]).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("dim", [0, 1, 2, -1])
+def test_cumsum_unrolled_is_torchs_cumsum_bit_for_bit(dtype, dim):
+    """The running sum adds in torch's order: the same bits, along every dimension."""
+    gen = torch.Generator().manual_seed(40)
+    x = torch.randn(5, 3, 7, dtype=torch.float64, generator=gen).to(dtype) * 1e3
+    assert torch.equal(cumsum_unrolled(x, dim), torch.cumsum(x, dim))
+
+
+@pytest.mark.filterwarnings(_PYTREE_WARNING)
+def test_the_jacobian_derivative_through_the_table_calls_no_cumsum():
+    """Exported with the table, J̇ (which sums over the joints before each one) has no cumsum op left
+    and gives the eager J̇ (to rounding: export's default table rewrites the cross products too); it
+    declines (NotImplemented: torch's op stays) a long, an integer or a 0-d cumsum."""
+    gen = torch.Generator().manual_seed(41)
+    J = torch.randn(3, 6, 7, dtype=torch.float64, generator=gen)
+    qd = torch.randn(3, 7, dtype=torch.float64, generator=gen)
+
+    class Derivative(torch.nn.Module):
+        def forward(self, J, qd):
+            return jacobian_dot_from_jacobian(J, qd)
+
+    exported = torch.export.export(Derivative(), (J, qd)).run_decompositions(step_decompositions())
+    targets = {str(node.target) for node in exported.graph.nodes if node.op == "call_function"}
+    assert not {t for t in targets if "cumsum" in t}, targets
+    torch.testing.assert_close(exported.module()(J, qd), jacobian_dot_from_jacobian(J, qd), rtol=1e-13, atol=1e-13)
+    for x in (torch.ones(2, 40, dtype=torch.float64), torch.arange(6).view(2, 3), torch.tensor(2.0)):
+        assert cumsum_unrolled(x, -1) is NotImplemented

@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["bmm_as_sum", "cholesky_ex_unrolled", "cholesky_inverse_unrolled", "step_decompositions"]
+__all__ = [
+    "bmm_as_sum",
+    "cholesky_ex_unrolled",
+    "cholesky_inverse_unrolled",
+    "cumsum_unrolled",
+    "step_decompositions",
+]
 
 
 def bmm_as_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -90,12 +96,36 @@ def cholesky_inverse_unrolled(L: torch.Tensor, upper: bool = False) -> torch.Ten
     return _matrix(inv)
 
 
+_CUMSUM_UNROLL_MAX = 32
+
+
+def cumsum_unrolled(x: torch.Tensor, dim: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """``torch.cumsum`` of a floating ``x`` along a short dimension (at most 32 entries: a chain's
+    joints) as a running sum of its slices, in torch's order and accumulate type. Compiled, torch's op is a
+    library call, and a step with one keeps all its intermediates on the heap (the Jacobian
+    derivative of the Lagrangian step: 119 µs a call with it, at B = 1). ``NotImplemented`` for an
+    integer, complex, 0-d or empty ``x``, a longer dimension or a change of dtype."""
+    if x.ndim == 0 or not x.is_floating_point() or (dtype is not None and dtype != x.dtype):
+        return NotImplemented
+    dim = dim % x.ndim
+    if not 0 < x.shape[dim] <= _CUMSUM_UNROLL_MAX:
+        return NotImplemented
+    # torch's CPU kernel accumulates float32 in float64 (its accumulate type): so does this sum
+    acc = torch.float64 if x.dtype == torch.float32 and x.device.type == "cpu" else x.dtype
+    parts = x.to(acc).unbind(dim)
+    out = [parts[0]]
+    for part in parts[1:]:
+        out.append(out[-1] + part)
+    return torch.stack(out, dim=dim).to(x.dtype)
+
+
 def step_decompositions() -> dict:
-    """Export's default decompositions plus the three above (``aten.bmm``, ``aten.linalg_cholesky_ex``,
-    ``aten.cholesky_inverse``), for ``ExportedProgram.run_decompositions``."""
+    """Export's default decompositions plus the four above (``aten.bmm``, ``aten.linalg_cholesky_ex``,
+    ``aten.cholesky_inverse``, ``aten.cumsum``), for ``ExportedProgram.run_decompositions``."""
     table = torch.export.default_decompositions()
     aten = torch.ops.aten
     table[aten.bmm.default] = bmm_as_sum
     table[aten.linalg_cholesky_ex.default] = cholesky_ex_unrolled
     table[aten.cholesky_inverse.default] = cholesky_inverse_unrolled
+    table[aten.cumsum.default] = cumsum_unrolled
     return table

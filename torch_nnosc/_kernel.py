@@ -166,13 +166,15 @@ class Kernel:
         """Run on ``args``. ``variant`` is a hashable the caller changes whenever an argument's shape,
         dtype or device may change (checking every argument would cost more than the step)."""
         if not self.compiled:
-            return self.module(*args)
+            with torch.no_grad():  # the compiled library records no graph either
+                return self.module(*args)
         runner = self._runners.get(variant)
         if runner is None:
             sig = tuple((tuple(a.shape), a.dtype, a.device.type, a.device.index) for a in args)
             runner = self._build(sig, args)
             if runner is None:
-                return self.module(*args)
+                with torch.no_grad():
+                    return self.module(*args)
             self._runners[variant] = runner
         out = runner(list(args))
         views = self._views.get(variant)

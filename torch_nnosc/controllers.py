@@ -411,7 +411,35 @@ class TaskSpaceController(nn.Module):
 
     def _apply(self, fn, recurse=True):
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
+        self.__dict__.pop("_input_spec", None)
         return super()._apply(fn, recurse)
+
+    def _inputs_ready(self, q, target) -> bool:
+        """Whether ``forward`` can hand its inputs to the kernel as they are: ``q`` and the four
+        fields of a :class:`TaskTarget` contiguous tensors of the controller's dtype, device and
+        shapes (the target of one batch, 1 or B). A few attribute reads per tensor: the general
+        checks of ``as_batch`` cost more than a compiled step's kernel at B = 1."""
+        spec = self.__dict__.get("_input_spec")
+        if spec is None:
+            B, n, device = self.batch_size, self.n_dof, self.device
+            shapes = {b: tuple(torch.Size((b, *tail)) for tail in ((3,), (3, 3), (6,), (6,))) for b in (1, B)}
+            spec = self.__dict__["_input_spec"] = (self.dtype, device.type == "cpu", device, torch.Size((B, n)), shapes)
+        dtype, cpu, device, q_shape, target_shapes = spec
+        if type(target) is not TaskTarget or type(target.p) is not torch.Tensor:
+            return False
+        shapes = target_shapes.get(target.p.shape[0])
+        if shapes is None:
+            return False
+        for x, shape in zip((q, *target), (q_shape, *shapes), strict=True):
+            if not (
+                type(x) is torch.Tensor
+                and x.dtype is dtype
+                and x.shape == shape
+                and x.is_contiguous()
+                and (x.is_cpu if cpu else x.device == device)
+            ):
+                return False
+        return True
 
     def signal_shapes(self) -> tuple[tuple[str, tuple[int, ...]], ...]:
         """``(name, trailing shape)`` of each signal in ``SIGNALS``: ``last[name]`` is ``(B, *shape)``."""
@@ -502,6 +530,8 @@ class TaskSpaceController(nn.Module):
         :class:`~torch_nnosc.errors.SingularityError` near a singularity; in every case nothing
         changes (weights, observer and filter keep the state they had before the call).
         """
+        if self._inputs_ready(q_measured, target):
+            return self.step_tensor(q_measured, target)
         q = as_batch(
             q_measured,
             "q_measured",
@@ -523,11 +553,10 @@ class TaskSpaceController(nn.Module):
         state = [m._buffers[b] for m, b, _ in self._state_slots]
         params = [m._buffers[b] for m, b, _ in self._param_slots]
         hold = self._buffers["_hold_on" if self.hold_failed_rows else "_hold_off"]
-        with torch.no_grad():
-            # the only argument shape that varies between calls is the target's batch (1 or B);
-            # the step commits its new state into `state` itself (none of it when a row failed,
-            # unless held: then the rows that did not)
-            tau, packed, flags, failed = self._kernel()(target.p.shape[0], q, *target, hold, *state, *params)
+        # the only argument shape that varies between calls is the target's batch (1 or B); the
+        # step commits its new state into `state` itself (none of it when a row failed, unless
+        # held: then the rows that did not)
+        tau, packed, flags, failed = self._kernel()(target.p.shape[0], q, *target, hold, *state, *params)
         if failed:
             if not self.hold_failed_rows:
                 self._raise_for(flags, q, target)

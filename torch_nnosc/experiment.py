@@ -352,7 +352,9 @@ def closed_loop_run(
                     scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
                     if has_nets:
                         for name, value in controller.networks.weight_norms().items():
-                            arr = norms.setdefault(name, np.full((m, B), np.nan))
+                            arr = norms.get(name)
+                            if arr is None:
+                                arr = norms[name] = np.full((m, B), np.nan)
                             arr[i] = value.detach().cpu().numpy()
                             scalars[f"weights/{name}"] = float(arr[i].max())
                     logger.scalars(scalars, step_offset + k)
