@@ -63,8 +63,9 @@ def _source_digest() -> str:
 
 
 # At B = 1 a step's cost was mostly its buffers, not its arithmetic: ~100 intermediates and ~120
-# views of them, each a heap tensor made and freed per call (one process, interleaved: 62-84 µs a
-# call with them in one pooled allocation, 15 µs with all of them on the stack). Small steps
+# views of them, each a heap tensor made and freed per call (the PUMA observer step's bare call:
+# 62-84 µs with them in one pooled allocation, 35 µs with them on the stack and 29 heap outputs,
+# 19 µs with the 4 outputs the step has now, 15 µs with the outputs on the stack too). Small steps
 # therefore take their intermediates as stack arrays (AOTInductor's ArrayRefTensor); the outputs
 # stay heap tensors of their own (see _StackWrapper). Large steps keep Inductor's per-buffer heap
 # allocations, which the allocator recycles (and a stack of their size would overflow).

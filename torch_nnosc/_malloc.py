@@ -6,7 +6,9 @@ fastbins, and the step's one larger allocation (its pooled intermediates, 14 KB 
 consolidates them all, every call: malloc and free were half of the call's profile. A larger cache
 (``glibc.malloc.tcache_count``) keeps them out of the fastbins. Measured in one session on the
 PUMA's observer step at B = 1: 72 µs per call with the default, 45-47 µs with a cache of 1000-2000;
-the closed loop 0.17-0.20 against 0.12-0.15 s per simulated second (runs alternated).
+the closed loop 0.17-0.20 against 0.12-0.15 s per simulated second (runs alternated). That was
+with the pooled kernel; small steps now keep their intermediates on the stack, the wrapper makes
+~45 handles per call, and the tuning no longer shows (36-37 µs either way, 2026-12-18).
 
 glibc reads its tunables only when a process starts, hence the re-execution (same pid, same
 arguments, the environment plus ``GLIBC_TUNABLES``). ``nnosc`` and ``scripts/bench.py`` call

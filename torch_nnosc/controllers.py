@@ -265,8 +265,8 @@ class _StepModule(nn.Module):
     tensors in place: in every row when no row is flagged, else — with ``hold`` (a 0-d bool
     tensor) — in the rows that are not, or in none. Returns ``(tau, signals, flags, failed)``:
     ``tau (B, n)`` (zero in flagged rows), the signals flattened into one ``(B, Σ)`` tensor in the
-    order of ``signal_names`` (one output instead of sixteen: every output is a tensor made per
-    call), ``flags (B,)`` int32 (``_flags``) and ``failed``, a 0-d bool (any row flagged).
+    order of ``signals`` ((name, trailing shape) pairs; one output instead of sixteen: every output
+    is a tensor made per call), ``flags (B,)`` int32 (``_flags``) and ``failed``, a 0-d bool (any row flagged).
     """
 
     def __init__(self, fn, static: _Static, modules: dict[str, nn.Module], state_names, param_names, signals):
@@ -449,7 +449,7 @@ class TaskSpaceController(nn.Module):
 
     @property
     def last(self) -> dict[str, torch.Tensor]:
-        """The signals of the last successful call (``s``, ``F``, ``J``, ... see ``SIGNALS`` and
+        """The signals of the last call that did not raise (``s``, ``F``, ``J``, ... see ``SIGNALS`` and
         :meth:`signal_shapes`), for logging and tests: views of one tensor the call returned, which
         later calls leave as it is. Empty before the first call."""
         if self._last_views is None:
