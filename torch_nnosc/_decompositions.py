@@ -104,8 +104,12 @@ def cumsum_unrolled(x: torch.Tensor, dim: int, dtype: torch.dtype | None = None)
     joints) as a running sum of its slices, in torch's order and accumulate type. Compiled, torch's op is a
     library call, and a step with one keeps all its intermediates on the heap (the Jacobian
     derivative of the Lagrangian step: 119 µs a call with it, at B = 1). ``NotImplemented`` for an
-    integer, complex, 0-d or empty ``x``, a longer dimension or a change of dtype."""
-    if x.ndim == 0 or not x.is_floating_point() or (dtype is not None and dtype != x.dtype):
+    integer, complex, half-precision, 0-d or empty ``x``, a longer dimension or a change of dtype."""
+    if (
+        x.ndim == 0
+        or x.dtype not in (torch.float32, torch.float64)  # half and bfloat16 accumulate in float32
+        or (dtype is not None and dtype != x.dtype)
+    ):
         return NotImplemented
     dim = dim % x.ndim
     if not 0 < x.shape[dim] <= _CUMSUM_UNROLL_MAX:

@@ -70,6 +70,7 @@ def _source_digest() -> str:
 # stay heap tensors of their own (see _StackWrapper). Large steps keep Inductor's per-buffer heap
 # allocations, which the allocator recycles (and a stack of their size would overflow).
 _STACK_BELOW_BYTES = 256 * 1024
+_STACK_BUDGET_BYTES = 256 * 1024  # of stack arrays per call; the rest of a step's buffers go on the heap
 _POOLED = {"memory_planning": True, "memory_pool": "intermediates"}  # if the stack wrapper is missing
 
 
@@ -94,7 +95,18 @@ def _stack_wrapper():
             return _StackWrapper()
 
         def can_stack_allocate_buffer(self, buffer):
-            return super().can_stack_allocate_buffer(buffer) and buffer.get_name() not in self._output_storages()
+            if not super().can_stack_allocate_buffer(buffer) or buffer.get_name() in self._output_storages():
+                return False
+            # every intermediate is live at once (no reuse): a budget keeps a thread's stack safe
+            try:
+                size = int(buffer.get_numel()) * buffer.get_dtype().itemsize
+            except (TypeError, AttributeError):
+                return False
+            used = getattr(self, "_stack_bytes", 0)
+            if used + size > _STACK_BUDGET_BYTES:
+                return False
+            self._stack_bytes = used + size
+            return True
 
         def _output_storages(self) -> set[str]:
             names: set[str] = set()
@@ -117,14 +129,16 @@ def _stack_codegen():
 
         common.init_backend_registration()
         registered = common.device_codegens["cpu"]
-    except (ImportError, AttributeError, KeyError):
-        wrapper = None
-    if wrapper is None:
+        ours = dataclasses.replace(registered, cpp_wrapper_codegen=wrapper) if wrapper is not None else None
+    except (ImportError, AttributeError, KeyError, TypeError):
+        ours = None
+    if ours is None:
         with torch._inductor.config.patch(_POOLED):
             yield
         return
     # the wrapper class is chosen per device from this registry: ours for this compilation only
-    common.device_codegens["cpu"] = dataclasses.replace(registered, cpp_wrapper_codegen=wrapper)
+    # (process-wide while it runs: the package compiles its steps one at a time)
+    common.device_codegens["cpu"] = ours
     try:
         with torch._inductor.config.patch(
             {

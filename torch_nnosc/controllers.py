@@ -284,12 +284,12 @@ class _StepModule(nn.Module):
         # batch-first floating state (filter stages follow from the finite reading)
         checked = [tau, *(new[k] for k in self.state_names if new[k].is_floating_point() and not k.endswith("stages"))]
         flags = _flags(signals["sigma"], self.static.min_singular_value, inputs, checked)
-        ok = flags == 0
-        _commit(self.state_names, tensors[:ns], new, ok & (hold | ok.all()))
         B = q.shape[0]
-        for name, shape in self.signals:  # traced once: a layout that `last` would misread fails here
+        for name, shape in self.signals:  # a layout that `last` would misread fails here, before the commit
             if tuple(signals[name].shape) != (B, *shape):
                 raise ShapeError(f"signal {name}: shape {tuple(signals[name].shape)}, expected {(B, *shape)}")
+        ok = flags == 0
+        _commit(self.state_names, tensors[:ns], new, ok & (hold | ok.all()))
         packed = torch.cat([signals[name].reshape(B, -1) for name, _ in self.signals], dim=1)
         return torch.where(ok.unsqueeze(-1), tau, torch.zeros_like(tau)), packed, flags, ~ok.all()
 
@@ -425,7 +425,7 @@ class TaskSpaceController(nn.Module):
             shapes = {b: tuple(torch.Size((b, *tail)) for tail in ((3,), (3, 3), (6,), (6,))) for b in (1, B)}
             spec = self.__dict__["_input_spec"] = (self.dtype, device.type == "cpu", device, torch.Size((B, n)), shapes)
         dtype, cpu, device, q_shape, target_shapes = spec
-        if type(target) is not TaskTarget or type(target.p) is not torch.Tensor:
+        if type(target) is not TaskTarget or type(target.p) is not torch.Tensor or target.p.ndim != 2:
             return False
         shapes = target_shapes.get(target.p.shape[0])
         if shapes is None:
@@ -450,8 +450,9 @@ class TaskSpaceController(nn.Module):
     @property
     def last(self) -> dict[str, torch.Tensor]:
         """The signals of the last call that did not raise (``s``, ``F``, ``J``, ... see ``SIGNALS`` and
-        :meth:`signal_shapes`), for logging and tests: views of one tensor the call returned, which
-        later calls leave as it is. Empty before the first call."""
+        :meth:`signal_shapes`), for logging and tests: views (not contiguous: ``.reshape``, not
+        ``.view``) of one tensor the call returned, which later calls leave as it is. Empty before
+        the first call."""
         if self._last_views is None:
             packed = self._last_packed
             if packed is None:
