@@ -180,17 +180,15 @@ class Kernel:
     def __call__(self, variant, *args: torch.Tensor) -> tuple:
         """Run on ``args``. ``variant`` is a hashable the caller changes whenever an argument's shape,
         dtype or device may change (checking every argument would cost more than the step)."""
-        if not self.compiled:
-            with torch.no_grad():  # the compiled library records no graph either
-                return self.module(*args)
-        runner = self._runners.get(variant)
-        if runner is None:
+        runner = self._runners.get(variant) if self.compiled else None
+        if runner is None and self.compiled:
             sig = tuple((tuple(a.shape), a.dtype, a.device.type, a.device.index) for a in args)
             runner = self._build(sig, args)
-            if runner is None:
-                with torch.no_grad():
-                    return self.module(*args)
-            self._runners[variant] = runner
+            if runner is not None:
+                self._runners[variant] = runner
+        if runner is None:  # eager (asked for, or after a failed compilation)
+            with torch.no_grad():  # the compiled library records no graph either
+                return self.module(*args)
         out = runner(list(args))
         views = self._views.get(variant)
         if views is None:

@@ -258,6 +258,18 @@ def _commit(names, old: tuple, new: dict, commit: torch.Tensor) -> None:
         buf.copy_(torch.where(mask, value, buf))
 
 
+def _ready(x, shape: torch.Size, spec: tuple) -> bool:
+    """``x`` a plain contiguous tensor of ``shape`` and of the dtype and device in ``spec``."""
+    dtype, cpu, device, *_ = spec
+    return (
+        type(x) is torch.Tensor
+        and x.dtype is dtype
+        and x.shape == shape
+        and x.is_contiguous()
+        and (x.is_cpu if cpu else x.device == device)
+    )
+
+
 class _StepModule(nn.Module):
     """The exportable form of a step: ``forward(q, pd, Rd, vd, ad, hold, *state, *params)``.
 
@@ -411,7 +423,7 @@ class TaskSpaceController(nn.Module):
 
     def _apply(self, fn, recurse=True):
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
-        self.__dict__.pop("_input_spec", None)
+        self.__dict__.pop("_input_spec_cached", None)
         return super()._apply(fn, recurse)
 
     def _inputs_ready(self, q, target) -> bool:
@@ -419,27 +431,26 @@ class TaskSpaceController(nn.Module):
         fields of a :class:`TaskTarget` contiguous tensors of the controller's dtype, device and
         shapes (the target of one batch, 1 or B). A few attribute reads per tensor: the general
         checks of ``as_batch`` cost more than a compiled step's kernel at B = 1."""
-        spec = self.__dict__.get("_input_spec")
+        spec = self._input_spec()
+        return _ready(q, spec[3], spec) and self._target_ready(target, spec)
+
+    def _target_ready(self, target, spec: tuple | None = None) -> bool:
+        """The target part of :meth:`_inputs_ready` (also ``_check_target``'s fast path)."""
+        if type(target) is not TaskTarget or type(target.p) is not torch.Tensor or target.p.ndim != 2:
+            return False
+        spec = spec or self._input_spec()
+        shapes = spec[4].get(target.p.shape[0])
+        return shapes is not None and all(_ready(x, shape, spec) for x, shape in zip(target, shapes, strict=True))
+
+    def _input_spec(self) -> tuple:
+        """``(dtype, on CPU, device, q's shape, {target batch: the four fields' shapes})``, until ``.to()``."""
+        spec = self.__dict__.get("_input_spec_cached")
         if spec is None:
             B, n, device = self.batch_size, self.n_dof, self.device
             shapes = {b: tuple(torch.Size((b, *tail)) for tail in ((3,), (3, 3), (6,), (6,))) for b in (1, B)}
-            spec = self.__dict__["_input_spec"] = (self.dtype, device.type == "cpu", device, torch.Size((B, n)), shapes)
-        dtype, cpu, device, q_shape, target_shapes = spec
-        if type(target) is not TaskTarget or type(target.p) is not torch.Tensor or target.p.ndim != 2:
-            return False
-        shapes = target_shapes.get(target.p.shape[0])
-        if shapes is None:
-            return False
-        for x, shape in zip((q, *target), (q_shape, *shapes), strict=True):
-            if not (
-                type(x) is torch.Tensor
-                and x.dtype is dtype
-                and x.shape == shape
-                and x.is_contiguous()
-                and (x.is_cpu if cpu else x.device == device)
-            ):
-                return False
-        return True
+            spec = (self.dtype, device.type == "cpu", device, torch.Size((B, n)), shapes)
+            self.__dict__["_input_spec_cached"] = spec
+        return spec
 
     def signal_shapes(self) -> tuple[tuple[str, tuple[int, ...]], ...]:
         """``(name, trailing shape)`` of each signal in ``SIGNALS``: ``last[name]`` is ``(B, *shape)``."""
@@ -479,7 +490,7 @@ class TaskSpaceController(nn.Module):
         return self.kinematics.device
 
     def _check_target(self, target: TaskTarget) -> TaskTarget:
-        if type(target) is TaskTarget and self._target_ok(target):
+        if self._target_ready(target):
             return target
         if not isinstance(target, TaskTarget):
             if isinstance(target, (tuple, list)) and len(target) == 4:
@@ -504,23 +515,6 @@ class TaskSpaceController(nn.Module):
         if len({x.shape[0] for x in parts}) > 1:  # one batch for all four: the kernel is chosen by it
             parts = [x.expand(B, *x.shape[1:]).contiguous() for x in parts]
         return TaskTarget(*parts)
-
-    def _target_ok(self, t: TaskTarget) -> bool:
-        """Fast path: four contiguous tensors of the right dtype, device and shape, one batch (1 or B)."""
-        dtype, device, B = self.dtype, self.device, self.batch_size
-        batch = t.p.shape[0] if isinstance(t.p, torch.Tensor) and t.p.ndim else -1
-        for x, tail in ((t.p, (3,)), (t.R, (3, 3)), (t.xd_dot, (6,)), (t.xd_ddot, (6,))):
-            if not (
-                isinstance(x, torch.Tensor)
-                and x.dtype == dtype
-                and x.device == device
-                and x.shape[1:] == tail
-                and x.shape[0] in (1, B)
-                and x.shape[0] == batch
-                and x.is_contiguous()
-            ):
-                return False
-        return True
 
     def forward(self, q_measured, target: TaskTarget) -> torch.Tensor:
         """Joint torques ``(B, n) [N m]`` for the encoder reading ``q_measured (B, n) [rad]`` and the
