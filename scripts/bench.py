@@ -20,9 +20,7 @@ Sections (``--only`` picks some):
 The ratios ``observer_step_us / anchor_osc_step_us`` and ``plant_step_us / bare_mj_step_us`` are
 taken from figures measured in this run; the JSON's ``machine`` names the library versions and the
 CPU (:func:`torch_nnosc._machine.describe`). Compiled kernels are cached (first run of a
-configuration compiles for 20-40 s, outside the timings). Like ``nnosc``, the script re-executes
-itself once with glibc's per-thread cache enlarged (:mod:`torch_nnosc._malloc`; the JSON's
-``machine.glibc_tunables``); ``TORCH_NNOSC_TUNE_MALLOC=0`` measures glibc's defaults.
+configuration compiles for 20-40 s, outside the timings).
 
     python scripts/bench.py [--json bench.json] [--robot puma560] [--only steps plant loop batch ops]
                             [--batches 1 16 256 1024 4096] [--seconds 10] [--only threads --split-batch 512]
@@ -37,21 +35,17 @@ import statistics
 import tempfile
 import time
 
-from torch_nnosc._malloc import exec_with_tuned_malloc, malloc_tunables
-
-exec_with_tuned_malloc()  # as `nnosc` runs (before torch is imported): glibc's larger thread cache
-
 import mujoco
 import numpy as np
 import torch
 
 from torch_nnosc._io import atomic_write_text
 from torch_nnosc._machine import describe
-from torch_nnosc.build import build_controller, build_trajectory
-from torch_nnosc.config import load_config
-from torch_nnosc.experiment import Experiment
-from torch_nnosc.logger import TensorBoardLogger
-from torch_nnosc.sim import Plant
+from torch_nnosc.sim.plant import Plant
+from torch_nnosc.workflow.build import build_controller, build_trajectory
+from torch_nnosc.workflow.config import load_config
+from torch_nnosc.workflow.experiment import Experiment
+from torch_nnosc.workflow.logger import TensorBoardLogger
 
 SECTIONS = ("steps", "plant", "loop", "batch", "ops", "threads")
 DEFAULT_SECTIONS = ("steps", "plant", "loop", "batch", "ops")
@@ -73,7 +67,6 @@ def median_us(fn, calls: int, repeats: int = 7, warmup: int = 20) -> float:
 def machine() -> dict:
     return {
         **describe(),  # versions, CPU model and its vector instruction set (cpu_capability)
-        "glibc_tunables": malloc_tunables(),  # None: glibc's defaults (TORCH_NNOSC_TUNE_MALLOC=0, or not glibc)
     }
 
 

@@ -5,7 +5,7 @@
 
 Runs the controller for ``--seconds`` of simulated time (default 3600 s: 1,800 circles of the PUMA
 560 preset, observer controller, adaptation on) as back-to-back runs of ``--chunk`` seconds
-(:meth:`torch_nnosc.experiment.Experiment.run`: each starts at rest at the start pose, the weights
+(:meth:`torch_nnosc.workflow.experiment.Experiment.run`: each starts at rest at the start pose, the weights
 are carried over, never reset), and reports per chunk: the weight norms ‖Ŵ_p‖, ‖V̂_p‖ at its end, the
 largest commanded torque step |τ[k] − τ[k−1]| (after the chunk's first trajectory period), the
 saturation fraction, the max and RMS ‖e_pos‖, and the process memory (RSS) — at the start and at
@@ -76,9 +76,9 @@ UNITS = "          [mm]   [mm]    [N m]"
 
 def soak(args) -> int:
     from torch_nnosc._io import atomic_write_json, ensure_file_target
-    from torch_nnosc.config import config_to_dict, load_config
     from torch_nnosc.errors import ConfigError
-    from torch_nnosc.experiment import Experiment
+    from torch_nnosc.workflow.config import config_to_dict, load_config
+    from torch_nnosc.workflow.experiment import Experiment
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise ConfigError(f"--seconds must be a finite number > 0, got {args.seconds!r}")

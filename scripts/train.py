@@ -5,9 +5,7 @@ python scripts/train.py [--robot R] [--config FILE|PRESET] [--out DIR] [--set KE
 
 import sys
 
-from torch_nnosc._malloc import exec_with_tuned_malloc
 from torch_nnosc.cli import main
 
 if __name__ == "__main__":
-    exec_with_tuned_malloc()  # as the nnosc command does
     raise SystemExit(main(["train", *sys.argv[1:]]))

@@ -36,7 +36,7 @@ def toolbox():
 @pytest.fixture(scope="session")
 def home_q():
     """(6,) [rad] the PUMA 560's ``home`` keyframe."""
-    from torch_nnosc.robot import load_robot
+    from torch_nnosc.model.robot import load_robot
 
     return torch.tensor(load_robot("puma560").keyframe("home"), dtype=torch.float64)
 
@@ -44,7 +44,7 @@ def home_q():
 def random_poses(n: int, seed: int = 0, spread: float = 0.6, robot: str = "puma560") -> torch.Tensor:
     """(n, dof) [rad] joint angles uniformly within ``±spread`` of the robot's home pose, kept inside
     the joint limits. For the PUMA (default) they stay away from the wrist singularity."""
-    from torch_nnosc.robot import load_robot
+    from torch_nnosc.model.robot import load_robot
 
     desc = load_robot(robot)
     gen = torch.Generator().manual_seed(seed)
@@ -56,7 +56,7 @@ def random_poses(n: int, seed: int = 0, spread: float = 0.6, robot: str = "puma5
 
 def uniform_poses(n: int, seed: int = 0, robot: str = "puma560") -> np.ndarray:
     """(n, dof) [rad] joint angles drawn uniformly over the whole joint range."""
-    from torch_nnosc.robot import load_robot
+    from torch_nnosc.model.robot import load_robot
 
     lo, hi = load_robot(robot).joint_limits.T
     return np.random.default_rng(seed).uniform(lo, hi, size=(n, len(lo)))
@@ -108,7 +108,7 @@ class MujocoReference:
 @pytest.fixture(scope="session")
 def mujoco_reference():
     """``mujoco_reference(name)``: a cached :class:`MujocoReference` of an embedded robot."""
-    from torch_nnosc.robot import load_robot
+    from torch_nnosc.model.robot import load_robot
 
     cache = {}
 

@@ -406,8 +406,8 @@ def test_a_saturating_run_is_not_reported_as_plain_ok(tmp_path):
 @pytest.fixture(scope="module")
 def api():
     """A PUMA observer controller and its plant 20 steps into a run: observer and weights not at zero."""
-    from torch_nnosc.config import load_config
-    from torch_nnosc.experiment import Experiment
+    from torch_nnosc.workflow.config import load_config
+    from torch_nnosc.workflow.experiment import Experiment
 
     exp = Experiment(load_config(None, ["controller.compile=false", "logging.tensorboard=false"]))
     q = exp.plant.reset(exp.q0)
@@ -460,13 +460,20 @@ def test_a_bad_reading_or_target_raises_and_changes_no_state(api, name):
 
 def _resolve(gains, name: str, shape: tuple[int, ...]):
     """A network's gains as its adaptation laws take them (where they are checked, naming the network)."""
-    from torch_nnosc.specs import resolve_network_gains
+    from torch_nnosc.control.specs import resolve_network_gains
 
     return resolve_network_gains(gains, name, 1, shape, torch.float64, "cpu")
 
 
 def _spec_rows():
-    from torch_nnosc.specs import FilterSpec, LagrangianGains, NetworkGains, NetworkSpec, NullSpaceGains, ObserverGains
+    from torch_nnosc.control.specs import (
+        FilterSpec,
+        LagrangianGains,
+        NetworkGains,
+        NetworkSpec,
+        NullSpaceGains,
+        ObserverGains,
+    )
 
     inf, nan = math.inf, math.nan
     return {
@@ -502,7 +509,7 @@ def test_bad_gains_are_refused_when_the_spec_is_made(name):
 
 
 def _plant_rows():
-    from torch_nnosc.sim import Plant
+    from torch_nnosc.sim.plant import Plant
 
     nan, inf = math.nan, math.inf
     return {
@@ -536,7 +543,7 @@ def _plant_rows():
 
 @pytest.fixture(scope="module")
 def plant():
-    from torch_nnosc.sim import Plant
+    from torch_nnosc.sim.plant import Plant
 
     return Plant()
 
@@ -558,11 +565,11 @@ def test_bad_plant_input_raises_and_changes_no_state(plant, name, monkeypatch):
 
 
 def _other_api_rows():
-    from torch_nnosc.checkpoint import load_checkpoint
-    from torch_nnosc.config import load_config
-    from torch_nnosc.networks import ThreeLayerNetwork
-    from torch_nnosc.robot import load_robot
-    from torch_nnosc.trajectory import Circle
+    from torch_nnosc.control.networks import ThreeLayerNetwork
+    from torch_nnosc.control.trajectory import Circle
+    from torch_nnosc.model.robot import load_robot
+    from torch_nnosc.workflow.checkpoint import load_checkpoint
+    from torch_nnosc.workflow.config import load_config
 
     nan = math.nan
     return {

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.build import build_controller, build_plant, build_robot, build_trajectory, torch_dtype
-from torch_nnosc.config import load_config
-from torch_nnosc.controllers import LagrangianController, NNFilteredController, NNObserverController
+from torch_nnosc.control.controllers import LagrangianController, NNFilteredController, NNObserverController
 from torch_nnosc.errors import ConfigError, ModelFileError, TrajectoryError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.sim import Plant
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.sim.plant import Plant
+from torch_nnosc.workflow.build import build_controller, build_plant, build_robot, build_trajectory, torch_dtype
+from torch_nnosc.workflow.config import load_config
 
 FAST = ["controller.compile=false"]
 CLASSES = {"nn_observer": NNObserverController, "nn_filtered": NNFilteredController, "lagrangian": LagrangianController}

@@ -6,12 +6,12 @@ import copy
 import pytest
 import torch
 
-from torch_nnosc.build import build_controller
-from torch_nnosc.checkpoint import load_checkpoint, load_controller, load_weights_, save_checkpoint
-from torch_nnosc.config import load_config
-from torch_nnosc.controllers import NNFilteredController, NNObserverController
+from torch_nnosc.control.controllers import NNFilteredController, NNObserverController
 from torch_nnosc.errors import CheckpointError, ConfigError
-from torch_nnosc.experiment import Experiment
+from torch_nnosc.workflow.build import build_controller
+from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller, load_weights_, save_checkpoint
+from torch_nnosc.workflow.config import load_config
+from torch_nnosc.workflow.experiment import Experiment
 
 FAST = ["controller.compile=false", "logging.tensorboard=false", "warmup.seconds=0.5", "warmup.passes=1"]
 NETS = ("M", "B", "g", "tau")
@@ -58,7 +58,7 @@ def test_round_trip_gives_identical_weights_and_torques(tmp_path, trained):
     cfg, exp, records = trained
     path = save_checkpoint(tmp_path / "last.pt", exp.controller, cfg, 0, 1, [records[0].metrics.to_dict()])
     raw = torch.load(path, weights_only=True)
-    assert raw["format"] == "torch_nnosc.checkpoint" and raw["controller_type"] == "nn_observer"
+    assert raw["format"] == "torch_nnosc.workflow.checkpoint" and raw["controller_type"] == "nn_observer"
     assert raw["robot"] == "puma560" and raw["batch_size"] == 1 and raw["package_version"]
     loaded, ckpt, loaded_cfg = load_controller(path, compile=False)
     assert isinstance(loaded, NNObserverController) and loaded_cfg == cfg
@@ -185,7 +185,7 @@ class _Payload:
 
 
 def test_nothing_executes_from_a_checkpoint(tmp_path, capsys):
-    torch.save({"format": "torch_nnosc.checkpoint", "evil": _Payload()}, tmp_path / "evil.pt")
+    torch.save({"format": "torch_nnosc.workflow.checkpoint", "evil": _Payload()}, tmp_path / "evil.pt")
     with pytest.raises(CheckpointError, match="truncated or corrupt"):
         load_checkpoint(tmp_path / "evil.pt")
     assert "code ran" not in capsys.readouterr().out

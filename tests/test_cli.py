@@ -17,7 +17,7 @@ import pytest
 import torch
 from conftest import CliResult, run_nnosc
 
-from torch_nnosc.checkpoint import load_checkpoint, load_controller
+from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller
 
 FAST = ["--quiet", "--set", "controller.compile=false", "--set", "warmup.seconds=0.2"]
 REPO = Path(__file__).resolve().parents[1]

@@ -8,7 +8,9 @@ import pytest
 import torch
 import yaml
 
-from torch_nnosc.config import (
+from torch_nnosc.control.specs import stability_products
+from torch_nnosc.errors import ConfigError, StabilityError
+from torch_nnosc.workflow.config import (
     PRESETS,
     ROBOTS,
     ExperimentConfig,
@@ -23,8 +25,6 @@ from torch_nnosc.config import (
     preset_path,
     resolve_gain,
 )
-from torch_nnosc.errors import ConfigError, StabilityError
-from torch_nnosc.specs import stability_products
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 CLASSES = {

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.build import build_controller, build_plant, build_trajectory
-from torch_nnosc.config import config_from_dict, config_to_dict, load_config
-from torch_nnosc.controllers import LagrangianController, NNFilteredController, NNObserverController
+from torch_nnosc.control.controllers import LagrangianController, NNFilteredController, NNObserverController
+from torch_nnosc.control.specs import NetworkGains, NetworkSpec, ObserverGains
 from torch_nnosc.errors import ConfigError, NonFiniteError, ShapeError, SingularityError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.robot import load_robot
-from torch_nnosc.sim import Plant
-from torch_nnosc.specs import NetworkGains, NetworkSpec, ObserverGains
-from torch_nnosc.targets import TaskTarget
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.robot import load_robot
+from torch_nnosc.model.targets import TaskTarget
+from torch_nnosc.sim.plant import Plant
+from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
+from torch_nnosc.workflow.config import config_from_dict, config_to_dict, load_config
 
 PRESETS = ("nn_observer", "nn_filtered", "lagrangian")
 NN = ("nn_observer", "nn_filtered")

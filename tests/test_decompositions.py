@@ -1,17 +1,17 @@
-"""torch_nnosc._decompositions: the compiled step's small linear algebra against torch's own kernels."""
+"""torch_nnosc.compiled.decompositions: the compiled step's small linear algebra against torch's own kernels."""
 
 import pytest
 import torch
 
-from torch_nnosc._decompositions import (
+from torch_nnosc.compiled.decompositions import (
     bmm_as_sum,
     cholesky_ex_unrolled,
     cholesky_inverse_unrolled,
     cumsum_unrolled,
     step_decompositions,
 )
-from torch_nnosc.kinematics import jacobian_dot_from_jacobian
-from torch_nnosc.linalg import jacobian_inverse_tensor, spd_inverse
+from torch_nnosc.model.kinematics import jacobian_dot_from_jacobian
+from torch_nnosc.model.linalg import jacobian_inverse_tensor, spd_inverse
 
 
 def _spd(B: int, m: int, seed: int) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""torch_nnosc.dynamics: the RNEA against the Robotics Toolbox and MuJoCo, the Christoffel matrix
+"""torch_nnosc.model.dynamics: the RNEA against the Robotics Toolbox and MuJoCo, the Christoffel matrix
 against autograd of M(q), and the task-space terms (eqs. 1-5, 14, 16) for n = 6 and n = 7."""
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 import torch
 from conftest import ROBOTS, random_poses
 
-from torch_nnosc.dynamics import RigidBodyDynamics, TaskSpaceDynamics
 from torch_nnosc.errors import ShapeError, SingularityError
-from torch_nnosc.robot import load_robot
+from torch_nnosc.model.dynamics import RigidBodyDynamics, TaskSpaceDynamics
+from torch_nnosc.model.robot import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.config import load_config
 from torch_nnosc.errors import TrajectoryError
-from torch_nnosc.experiment import LABELS, PAPER_TABLE1, Experiment, RunMetrics, format_table1, run_table1
+from torch_nnosc.workflow.config import load_config
+from torch_nnosc.workflow.experiment import LABELS, PAPER_TABLE1, Experiment, RunMetrics, format_table1, run_table1
 
 FAST = ["controller.compile=false", "logging.tensorboard=false", "logging.progress=false"]
 DT = 1e-3
@@ -49,8 +49,8 @@ def test_the_model_comparison_matches_the_model_at_each_sampled_step(monkeypatch
     relative errors computed at each sampled step from the plant's ground truth."""
     import torch
 
-    import torch_nnosc.experiment as experiment
-    from torch_nnosc.dynamics import TaskSpaceDynamics
+    import torch_nnosc.workflow.experiment as experiment
+    from torch_nnosc.model.dynamics import TaskSpaceDynamics
 
     monkeypatch.setattr(experiment, "_MODEL_ROWS", held_rows)
     cfg = _cfg(extra=["run.batch_size=2", "logging.model_stride=50"])

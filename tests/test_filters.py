@@ -1,4 +1,4 @@
-"""torch_nnosc.filters: backward difference + cascaded first-order low-pass, against the closed-form
+"""torch_nnosc.control.filters: backward difference + cascaded first-order low-pass, against the closed-form
 step response of the zero-order-hold discretisation."""
 
 import math
@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
+from torch_nnosc.control.filters import BackwardDifferenceFilter, filter_alpha, filter_step
 from torch_nnosc.errors import ConfigError
-from torch_nnosc.filters import BackwardDifferenceFilter, filter_alpha, filter_step
 
 
 def test_starts_at_zero_and_converges_to_the_slope():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.friction import friction_torque
+from torch_nnosc.model.friction import friction_torque
 
 VIS, CP, CN, STI, DEC = 0.5, 3.0, 2.0, 1.0, 400.0
 

@@ -1,4 +1,4 @@
-"""Identification (torch_nnosc.identify): the pure refit on synthetic data with known answers, the
+"""Identification (torch_nnosc.workflow.identify): the pure refit on synthetic data with known answers, the
 low-pass, the regression target, the new features, and ``identify`` end to end on a short run."""
 
 import copy
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc import identify as ident
-from torch_nnosc.checkpoint import load_checkpoint, load_controller
-from torch_nnosc.config import IdentifyConfig
 from torch_nnosc.errors import CheckpointError, ConfigError, NonFiniteError, OutputError, ShapeError, TrajectoryError
+from torch_nnosc.workflow import identify as ident
+from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller
+from torch_nnosc.workflow.config import IdentifyConfig
 
 SPEC = IdentifyConfig()
 

@@ -1,13 +1,13 @@
-"""torch_nnosc.ik: Newton inverse kinematics along a path, checked by forward kinematics."""
+"""torch_nnosc.model.ik: Newton inverse kinematics along a path, checked by forward kinematics."""
 
 import pytest
 import torch
 from conftest import random_poses
 
-from torch_nnosc.ik import IKFailure, newton_ik
-from torch_nnosc.kinematics import Kinematics, pose_error
-from torch_nnosc.robot import load_robot
-from torch_nnosc.targets import TaskTarget
+from torch_nnosc.model.ik import IKFailure, newton_ik
+from torch_nnosc.model.kinematics import Kinematics, pose_error
+from torch_nnosc.model.robot import load_robot
+from torch_nnosc.model.targets import TaskTarget
 
 
 def _targets(kin, q):

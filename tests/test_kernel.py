@@ -7,13 +7,13 @@ import pytest
 import torch
 from torch import nn
 
-from torch_nnosc._kernel import Kernel, _stack_wrapper
-from torch_nnosc.build import build_controller, build_plant, build_trajectory
-from torch_nnosc.config import load_config
-from torch_nnosc.controllers import NNObserverController
+from torch_nnosc.compiled.kernel import Kernel, _stack_wrapper
+from torch_nnosc.control.controllers import NNObserverController
 from torch_nnosc.errors import NonFiniteError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.targets import TaskTarget
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.targets import TaskTarget
+from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
+from torch_nnosc.workflow.config import load_config
 
 DT = 1e-3
 

@@ -1,4 +1,4 @@
-"""torch_nnosc.kinematics: FK and the basic Jacobian against MuJoCo and the Robotics Toolbox, J and
+"""torch_nnosc.model.kinematics: FK and the basic Jacobian against MuJoCo and the Robotics Toolbox, J and
 J̇ against finite differences, and the pose errors of eqs. 114-117."""
 
 import math
@@ -9,7 +9,7 @@ import torch
 from conftest import ROBOTS, random_poses, rotation, uniform_poses
 
 from torch_nnosc.errors import NonFiniteError, ShapeError
-from torch_nnosc.kinematics import (
+from torch_nnosc.model.kinematics import (
     Kinematics,
     build_chain,
     jacobian_dot_from_jacobian,
@@ -17,7 +17,7 @@ from torch_nnosc.kinematics import (
     pose_error,
     rotation_angle,
 )
-from torch_nnosc.robot import load_robot
+from torch_nnosc.model.robot import load_robot
 
 
 @pytest.fixture(scope="module")

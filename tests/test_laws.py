@@ -1,11 +1,10 @@
-"""torch_nnosc.laws: every update law (eqs. 71-78, 124-131) against torch.autograd of the
+"""torch_nnosc.control.laws: every update law (eqs. 71-78, 124-131) against torch.autograd of the
 Lyapunov-derived objective it is the gradient of, and the weight bounds of eq. (61)."""
 
 import pytest
 import torch
 
-from torch_nnosc.errors import ConfigError
-from torch_nnosc.laws import (
+from torch_nnosc.control.laws import (
     AdaptationGains,
     coriolis_law_eq73_74,
     e_modification_leak,
@@ -18,8 +17,9 @@ from torch_nnosc.laws import (
     observer_laws_eq71_78,
     three_layer_law,
 )
-from torch_nnosc.networks import NETWORKS, TermNetworks, ThreeLayerNetwork
-from torch_nnosc.specs import ORIENTATION_TENTH, NetworkGains
+from torch_nnosc.control.networks import NETWORKS, TermNetworks, ThreeLayerNetwork
+from torch_nnosc.control.specs import ORIENTATION_TENTH, NetworkGains
+from torch_nnosc.errors import ConfigError
 
 B, N1, N2 = 3, 8, 5
 F64 = torch.float64

@@ -1,4 +1,4 @@
-"""torch_nnosc.linalg: the Cholesky inverses against torch.linalg.inv / pinv / svdvals."""
+"""torch_nnosc.model.linalg: the Cholesky inverses against torch.linalg.inv / pinv / svdvals."""
 
 import math
 
@@ -7,9 +7,9 @@ import torch
 from conftest import random_poses
 
 from torch_nnosc.errors import SingularityError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.linalg import jacobian_inverse_tensor, raise_if_singular, solve, spd_inverse, transpose_solve
-from torch_nnosc.robot import load_robot
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.linalg import jacobian_inverse_tensor, raise_if_singular, solve, spd_inverse, transpose_solve
+from torch_nnosc.model.robot import load_robot
 
 GEN = 123
 

@@ -9,7 +9,7 @@ pytest.importorskip("tensorboard")
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 from torch.utils.tensorboard import SummaryWriter  # noqa: E402
 
-from torch_nnosc.logger import TensorBoardLogger  # noqa: E402
+from torch_nnosc.workflow.logger import TensorBoardLogger  # noqa: E402
 
 VALUES = [{"error/pos_mm": 1.25 + k, "weights/W_g": 0.5 * k, "weights/V_g": -3.0e-4 * k} for k in range(5)]
 
@@ -70,45 +70,6 @@ def test_hparams_come_after_the_scalars_logged_before_them(tmp_path):
     assert {"error/pos_mm", "hparam/max_pos_mm"} <= tags
 
 
-def test_the_native_checksum_is_tensorboards():
-    """The C CRC-32C gives TensorBoard's pure-Python masked_crc32c bit for bit (the oracle)."""
-    import random
-
-    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
-
-    from torch_nnosc.logger import native_masked_crc32c
-
-    fast = native_masked_crc32c()
-    if fast is None:
-        pytest.skip("no C compiler for the helper")
-    rng = random.Random(0)
-    for n in (0, 1, 7, 8, 9, 196, 217, 4099):
-        for _ in range(5):
-            data = bytes(rng.randrange(256) for _ in range(n))
-            assert fast(data) == masked_crc32c(data), n
-    assert fast(b"123456789") == masked_crc32c(b"123456789")
-
-
-def test_events_written_with_the_native_checksum_read_back(tmp_path):
-    """TensorBoard's reader checks every record's CRC: events written through the logger (C CRC
-    installed) read back with their values, and the record writer uses the C function."""
-    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
-    from tensorboard.summary.writer import record_writer
-
-    from torch_nnosc.logger import native_masked_crc32c
-
-    logger = TensorBoardLogger(tmp_path)
-    for k, values in enumerate(VALUES):
-        logger.scalars(values, 10 * k)
-    logger.close()
-    if native_masked_crc32c() is not None:
-        assert record_writer.masked_crc32c.__module__ == "torch_nnosc.logger"
-    (path,) = tmp_path.glob("events.out.tfevents.*")
-    events = list(EventFileLoader(str(path)).Load())  # stops quietly at the first record whose checksum fails
-    steps = [e.step for e in events if e.summary.value]
-    assert steps == [10 * k for k in range(len(VALUES))]  # so every record was read: every checksum held
-
-
 def test_late_scalars_of_a_pending_step_join_its_event(tmp_path):
     logger = TensorBoardLogger(tmp_path, write_every_s=3600.0)
     logger.scalars({"error/pos_mm": 1.0, "weights/W_g": 2.0}, 0)
@@ -165,17 +126,6 @@ def test_close_and_flush_may_be_repeated(tmp_path):
     logger.close()
     logger.flush()
     assert [e[:2] for e in _scalars(tmp_path)["error/pos_mm"]] == [(0, 1.0)]
-
-
-def test_the_c_table_is_tensorboards():
-    import re
-    from importlib import resources
-
-    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import CRC_TABLE
-
-    source = (resources.files("torch_nnosc") / "csrc" / "crc32c.c").read_text()
-    table = source[source.index("nnosc_crc_table[256]") :].split("};")[0]
-    assert [int(x, 16) for x in re.findall(r"0x([0-9A-F]{8})u", table)] == list(CRC_TABLE)
 
 
 def test_a_tag_logged_twice_at_one_step_gives_two_events_as_add_scalar(tmp_path):

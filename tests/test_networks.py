@@ -1,11 +1,11 @@
-"""torch_nnosc.networks: the three-layer network of eqs. 37-40 against a direct einsum of its
+"""torch_nnosc.control.networks: the three-layer network of eqs. 37-40 against a direct einsum of its
 definition, per-robot weights, and the input features of the four estimators for n = 6 and 7."""
 
 import pytest
 import torch
 
+from torch_nnosc.control.networks import NETWORKS, TermNetworks, ThreeLayerNetwork, joint_features, network_forward
 from torch_nnosc.errors import ConfigError, ShapeError
-from torch_nnosc.networks import NETWORKS, TermNetworks, ThreeLayerNetwork, joint_features, network_forward
 
 
 def _random_net(out_shape, B=3, N1=7, N2=5, seed=0, dtype=torch.float64):

@@ -1,4 +1,4 @@
-"""torch_nnosc.observer: the pure steps of eqs. 31-32 and 112-117, driven by a known joint motion
+"""torch_nnosc.control.observer: the pure steps of eqs. 31-32 and 112-117, driven by a known joint motion
 q(t) (its velocity and acceleration known in closed form), and the module's state."""
 
 import math
@@ -6,17 +6,17 @@ import math
 import pytest
 import torch
 
-from torch_nnosc.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
-from torch_nnosc.linalg import jacobian_inverse_tensor
-from torch_nnosc.observer import (
+from torch_nnosc.control.observer import (
     VelocityObserver,
     joint_velocity_eq112,
     observer_advance_eq32,
     observer_initialise,
     observer_velocity_eq31,
 )
-from torch_nnosc.robot import load_robot
-from torch_nnosc.specs import ObserverGains
+from torch_nnosc.control.specs import ObserverGains
+from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
+from torch_nnosc.model.linalg import jacobian_inverse_tensor
+from torch_nnosc.model.robot import load_robot
 
 F64 = torch.float64
 XDOT_MAX = torch.tensor([[1.0, 1.0, 1.0, 3.0, 3.0, 3.0]], dtype=F64)

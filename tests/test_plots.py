@@ -2,9 +2,9 @@
 
 import matplotlib.image as mpimg
 
-from torch_nnosc.config import load_config
-from torch_nnosc.experiment import Experiment
-from torch_nnosc.plots import save_run_figures
+from torch_nnosc.workflow.config import load_config
+from torch_nnosc.workflow.experiment import Experiment
+from torch_nnosc.workflow.plots import save_run_figures
 
 
 def test_figures_of_a_short_run(tmp_path):

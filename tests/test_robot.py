@@ -1,4 +1,4 @@
-"""torch_nnosc.robot: the description read from MuJoCo's compiled model, checked against MuJoCo's
+"""torch_nnosc.model.robot: the description read from MuJoCo's compiled model, checked against MuJoCo's
 own functions, the Robotics Toolbox values, and the typed errors for models it must refuse."""
 
 import math
@@ -11,10 +11,10 @@ import pytest
 import torch
 from conftest import ROBOTS, uniform_poses
 
-from torch_nnosc.dynamics import RigidBodyDynamics
 from torch_nnosc.errors import ModelFileError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.robot import (
+from torch_nnosc.model.dynamics import RigidBodyDynamics
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.robot import (
     DEFAULT_ENCODER_RESOLUTION,
     EMBEDDED_ROBOTS,
     FACT_NAMES,

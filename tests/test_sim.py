@@ -1,4 +1,4 @@
-"""torch_nnosc.sim: the plant's friction, payload, batching, encoders and noise, checked against
+"""torch_nnosc.sim.plant: the plant's friction, payload, batching, encoders and noise, checked against
 MuJoCo's own functions on the robot's file, the Robotics Toolbox friction parameters and analytic
 formulas."""
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.dynamics import RigidBodyDynamics
 from torch_nnosc.errors import ConfigError, NonFiniteError, ShapeError
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.robot import load_robot
-from torch_nnosc.sim import Plant, friction_callback_available
+from torch_nnosc.model.dynamics import RigidBodyDynamics
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.robot import load_robot
+from torch_nnosc.sim.plant import Plant, friction_callback_available
 
 BACKENDS = [
     "numpy",

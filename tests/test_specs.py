@@ -1,11 +1,10 @@
-"""torch_nnosc.specs: the typed gain specifications and the forward-Euler stability products,
+"""torch_nnosc.control.specs: the typed gain specifications and the forward-Euler stability products,
 checked against a small case computed by hand."""
 
 import pytest
 import torch
 
-from torch_nnosc.errors import ConfigError, StabilityError
-from torch_nnosc.specs import (
+from torch_nnosc.control.specs import (
     ORIENTATION_TENTH,
     FilteredGains,
     FilterSpec,
@@ -18,6 +17,7 @@ from torch_nnosc.specs import (
     resolve_network_gains,
     stability_products,
 )
+from torch_nnosc.errors import ConfigError, StabilityError
 
 DT = 1e-3
 

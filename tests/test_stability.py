@@ -1,15 +1,15 @@
-"""torch_nnosc.stability: Proposition 4.1's numbers (eqs. 79-80) on the PUMA's home circle, against
+"""torch_nnosc.control.stability: Proposition 4.1's numbers (eqs. 79-80) on the PUMA's home circle, against
 the eigenvalues of Mx = (J M⁻¹ Jᵀ)⁻¹ computed from MuJoCo's own mj_fullM and mj_jacSite."""
 
 import numpy as np
 import pytest
 import torch
 
-from torch_nnosc.kinematics import Kinematics
-from torch_nnosc.robot import load_robot
-from torch_nnosc.specs import ObserverGains
-from torch_nnosc.stability import proposition_4_1
-from torch_nnosc.trajectory import Circle, validate_trajectory
+from torch_nnosc.control.specs import ObserverGains
+from torch_nnosc.control.stability import proposition_4_1
+from torch_nnosc.control.trajectory import Circle, validate_trajectory
+from torch_nnosc.model.kinematics import Kinematics
+from torch_nnosc.model.robot import load_robot
 
 
 @pytest.fixture(scope="module")

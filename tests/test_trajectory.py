@@ -1,4 +1,4 @@
-"""torch_nnosc.trajectory: desired paths (derivatives against finite differences, geometry against
+"""torch_nnosc.control.trajectory: desired paths (derivatives against finite differences, geometry against
 the analytic circle) and their validation before a run (workspace, joint limits, singularities)."""
 
 import math
@@ -6,10 +6,17 @@ import math
 import pytest
 import torch
 
+from torch_nnosc.control.trajectory import (
+    Circle,
+    FigureEight,
+    PointToPoint,
+    Sweep,
+    make_trajectory,
+    validate_trajectory,
+)
 from torch_nnosc.errors import ConfigError, TrajectoryError
-from torch_nnosc.kinematics import Kinematics, pose_error
-from torch_nnosc.robot import load_robot
-from torch_nnosc.trajectory import Circle, FigureEight, PointToPoint, Sweep, make_trajectory, validate_trajectory
+from torch_nnosc.model.kinematics import Kinematics, pose_error
+from torch_nnosc.model.robot import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -18,11 +18,11 @@ import pytest
 from conftest import run_nnosc
 from optuna.trial import TrialState
 
-from torch_nnosc import tune as tune_module
-from torch_nnosc.config import PerRobot, load_config
+from torch_nnosc.control.specs import stability_products
 from torch_nnosc.errors import TuneError
-from torch_nnosc.specs import stability_products
-from torch_nnosc.tune import (
+from torch_nnosc.workflow import tune as tune_module
+from torch_nnosc.workflow.config import PerRobot, load_config
+from torch_nnosc.workflow.tune import (
     SEARCH_SPACES,
     Objective,
     RobotResult,

@@ -38,49 +38,49 @@ _LAZY = {
     "DivergenceError": "errors",
     "OutputError": "errors",
     "TuneError": "errors",
-    "Pose": "targets",
-    "TaskTarget": "targets",
-    "RobotDescription": "robot",
-    "load_robot": "robot",
-    "Kinematics": "kinematics",
-    "orientation_error": "kinematics",
-    "pose_error": "kinematics",
-    "rotation_angle": "kinematics",
-    "RigidBodyDynamics": "dynamics",
-    "TaskSpaceDynamics": "dynamics",
-    "Plant": "sim",
-    "TermNetworks": "networks",
-    "ThreeLayerNetwork": "networks",
-    "NetworkGains": "specs",
-    "NetworkSpec": "specs",
-    "ObserverGains": "specs",
-    "FilterSpec": "specs",
-    "NullSpaceGains": "specs",
-    "VelocityObserver": "observer",
-    "TaskSpaceController": "controllers",
-    "NNObserverController": "controllers",
-    "NNFilteredController": "controllers",
-    "LagrangianController": "controllers",
-    "Circle": "trajectory",
-    "FigureEight": "trajectory",
-    "PointToPoint": "trajectory",
-    "Sweep": "trajectory",
-    "refit_output_layers": "identify",
-    "ExperimentConfig": "config",
-    "load_config": "config",
-    "build_controller": "build",
-    "build_plant": "build",
-    "build_trajectory": "build",
-    "load_controller": "checkpoint",
-    "save_checkpoint": "checkpoint",
-    "load_checkpoint": "checkpoint",
-    "Experiment": "experiment",
-    "closed_loop_run": "experiment",
-    "run_table1": "experiment",
-    "format_table1": "experiment",
-    "FilteredGains": "specs",
-    "LagrangianGains": "specs",
-    "proposition_4_1": "stability",
+    "Pose": "model.targets",
+    "TaskTarget": "model.targets",
+    "RobotDescription": "model.robot",
+    "load_robot": "model.robot",
+    "Kinematics": "model.kinematics",
+    "orientation_error": "model.kinematics",
+    "pose_error": "model.kinematics",
+    "rotation_angle": "model.kinematics",
+    "RigidBodyDynamics": "model.dynamics",
+    "TaskSpaceDynamics": "model.dynamics",
+    "Plant": "sim.plant",
+    "TermNetworks": "control.networks",
+    "ThreeLayerNetwork": "control.networks",
+    "NetworkGains": "control.specs",
+    "NetworkSpec": "control.specs",
+    "ObserverGains": "control.specs",
+    "FilterSpec": "control.specs",
+    "NullSpaceGains": "control.specs",
+    "VelocityObserver": "control.observer",
+    "TaskSpaceController": "control.controllers",
+    "NNObserverController": "control.controllers",
+    "NNFilteredController": "control.controllers",
+    "LagrangianController": "control.controllers",
+    "Circle": "control.trajectory",
+    "FigureEight": "control.trajectory",
+    "PointToPoint": "control.trajectory",
+    "Sweep": "control.trajectory",
+    "refit_output_layers": "workflow.identify",
+    "ExperimentConfig": "workflow.config",
+    "load_config": "workflow.config",
+    "build_controller": "workflow.build",
+    "build_plant": "workflow.build",
+    "build_trajectory": "workflow.build",
+    "load_controller": "workflow.checkpoint",
+    "save_checkpoint": "workflow.checkpoint",
+    "load_checkpoint": "workflow.checkpoint",
+    "Experiment": "workflow.experiment",
+    "closed_loop_run": "workflow.experiment",
+    "run_table1": "workflow.experiment",
+    "format_table1": "workflow.experiment",
+    "FilteredGains": "control.specs",
+    "LagrangianGains": "control.specs",
+    "proposition_4_1": "control.stability",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]
@@ -113,12 +113,26 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run time
-    from .build import build_controller, build_plant, build_trajectory
-    from .checkpoint import load_checkpoint, load_controller, save_checkpoint
-    from .config import ExperimentConfig, load_config
-    from .controllers import LagrangianController, NNFilteredController, NNObserverController, TaskSpaceController
-    from .dynamics import RigidBodyDynamics, TaskSpaceDynamics
-    from .errors import (
+    from torch_nnosc.control.controllers import (
+        LagrangianController,
+        NNFilteredController,
+        NNObserverController,
+        TaskSpaceController,
+    )
+    from torch_nnosc.control.networks import TermNetworks, ThreeLayerNetwork
+    from torch_nnosc.control.observer import VelocityObserver
+    from torch_nnosc.control.specs import (
+        FilteredGains,
+        FilterSpec,
+        LagrangianGains,
+        NetworkGains,
+        NetworkSpec,
+        NullSpaceGains,
+        ObserverGains,
+    )
+    from torch_nnosc.control.stability import proposition_4_1
+    from torch_nnosc.control.trajectory import Circle, FigureEight, PointToPoint, Sweep
+    from torch_nnosc.errors import (
         CheckpointError,
         ConfigError,
         DivergenceError,
@@ -132,22 +146,13 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
         TrajectoryError,
         TuneError,
     )
-    from .experiment import Experiment, closed_loop_run, format_table1, run_table1
-    from .identify import refit_output_layers
-    from .kinematics import Kinematics, orientation_error, pose_error, rotation_angle
-    from .networks import TermNetworks, ThreeLayerNetwork
-    from .observer import VelocityObserver
-    from .robot import RobotDescription, load_robot
-    from .sim import Plant
-    from .specs import (
-        FilteredGains,
-        FilterSpec,
-        LagrangianGains,
-        NetworkGains,
-        NetworkSpec,
-        NullSpaceGains,
-        ObserverGains,
-    )
-    from .stability import proposition_4_1
-    from .targets import Pose, TaskTarget
-    from .trajectory import Circle, FigureEight, PointToPoint, Sweep
+    from torch_nnosc.model.dynamics import RigidBodyDynamics, TaskSpaceDynamics
+    from torch_nnosc.model.kinematics import Kinematics, orientation_error, pose_error, rotation_angle
+    from torch_nnosc.model.robot import RobotDescription, load_robot
+    from torch_nnosc.model.targets import Pose, TaskTarget
+    from torch_nnosc.sim.plant import Plant
+    from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
+    from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller, save_checkpoint
+    from torch_nnosc.workflow.config import ExperimentConfig, load_config
+    from torch_nnosc.workflow.experiment import Experiment, closed_loop_run, format_table1, run_table1
+    from torch_nnosc.workflow.identify import refit_output_layers

@@ -15,7 +15,7 @@ _previous = (
     else None
 )
 
-from .cli import main  # noqa: E402
+from torch_nnosc.cli import main  # noqa: E402
 
 if _previous is not None:
     signal.signal(signal.SIGINT, _previous)  # main() takes over

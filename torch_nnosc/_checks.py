@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import torch
 
-from .errors import ConfigError, NonFiniteError, ShapeError
+from torch_nnosc.errors import ConfigError, NonFiniteError, ShapeError
 
 __all__ = ["as_batch", "finite_number", "positive_int", "gain_tensor", "check_gain", "check_memory"]
 

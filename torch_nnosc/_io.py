@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
-from .errors import OutputError
+from torch_nnosc.errors import OutputError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "ensure_dir", "ensure_file_target", "cache_dir"]
 

@@ -45,7 +45,7 @@ def describe() -> dict:
     ``"AVX512"``, ``"DEFAULT"``, ...); torch's CPU thread count."""
     import torch  # here, not at module level: layer 0 stays importable without torch
 
-    from . import __version__
+    from torch_nnosc import __version__
 
     return {
         "python": platform.python_version(),

@@ -1,0 +1,804 @@
+"""The ``nnosc`` command: warm-up training, evaluation from a checkpoint, identification, Table 1 and a
+gain search.
+
+    nnosc train   [--robot R] [--config FILE|PRESET] [--out DIR] [--set KEY=VALUE]... [--resume]
+    nnosc eval    --checkpoint PATH [--robot R] [--out DIR] [--set KEY=VALUE]... [--no-adapt] [--json PATH]
+    nnosc identify --checkpoint PATH [--out PATH] [--paths circle,figure_eight,sweep] [--set KEY=VALUE]...
+    nnosc compare [--robot R] [--passes N] [--seconds S] [--json PATH] [--shape ...] [--size M]
+                  [--period S] [--offset X Y Z] [--payload KG] [--payload-at S] [--set KEY=VALUE]...
+    nnosc tune    [--robot R] [--config FILE|PRESET] [--trials N] [--batch B] [--storage URL|FILE]
+                  [--study NAME] [--out DIR] [--params NAME...] [--range NAME=LOW:HIGH]... [--set KEY=VALUE]...
+
+Exit status: 0 on success, 1 when a run diverged, 2 for bad input (config, checkpoint, model
+file, trajectory, an output that cannot be written: one line on stderr, no traceback), 130 when
+interrupted (Ctrl-C; the last good checkpoint stays).
+
+Only the standard library is imported at start-up: ``nnosc --help`` does not load torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from torch_nnosc.choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
+from torch_nnosc.errors import CheckpointError, ConfigError, NNOSCError
+
+__all__ = ["main"]
+
+log = logging.getLogger("torch_nnosc.cli")
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class _Bar:
+    """A tqdm bar per pass: pass index, simulated time and the current position error."""
+
+    def __init__(self, enabled: bool, dt: float):
+        self.enabled, self.dt, self.bar = enabled, dt, None
+
+    def factory(self, label: str):
+        def make(i, n):
+            if not self.enabled:
+                return None
+            from tqdm import tqdm
+
+            self.close()
+            desc = f"{label} pass {i + 1}/{n}" if i < n else f"{label} measured run"
+            self.bar = bar = tqdm(
+                total=None, desc=desc, unit="step", leave=True, dynamic_ncols=True, file=sys.stderr, mininterval=0.5
+            )
+            last = [0]
+
+            def update(done, total, err_mm):
+                if bar.total is None:
+                    bar.total = total
+                bar.update(done - last[0])
+                last[0] = done
+                bar.set_postfix_str(f"t={done * self.dt:6.2f}s |e_pos|={err_mm:6.2f}mm", refresh=False)
+
+            return update
+
+        return make
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _hparams(cfg, phase: str) -> dict:
+    from torch_nnosc.workflow.config import config_to_dict
+
+    return {
+        "name": cfg.name,
+        "phase": phase,
+        "robot": config_to_dict(cfg.robot),
+        "controller": config_to_dict(cfg.controller),
+        "networks": config_to_dict(cfg.networks),
+        "plant": config_to_dict(cfg.plant),
+        "trajectory": config_to_dict(cfg.trajectory),
+        "warmup": config_to_dict(cfg.warmup),
+    }
+
+
+def _compile_note(cfg) -> None:
+    if cfg.controller.compile:
+        log.info(
+            "the control step is compiled ahead of time on first use (one-off, 20-40 s, then cached; "
+            "--set controller.compile=false to skip)"
+        )
+
+
+def _metrics_line(i, m) -> str:
+    after = m.max_pos_mm_after_first_period
+    after = f"{after:7.2f}" if after == after else "n/a: the pass is shorter than a trajectory period"
+    line = (
+        f"pass {i + 1}: max |e_pos| {m.max_pos_mm:7.2f} mm (after 1st period {after}), "
+        f"max |e_ori| {m.max_ori_deg:6.3f} deg, rms {m.rms_pos_mm:6.2f} mm, "
+        f"saturated {100 * m.saturation_fraction:5.2f} %, {m.status}"
+    )
+    line += "".join(f"; WARNING: {w}" for w in getattr(m, "warnings", []))
+    if m.payload:
+        rec = m.payload.get("recovery_s")
+        line += f", payload recovery {'none' if rec is None else f'{rec:.2f} s'}"
+    return line
+
+
+def _stability_note(exp) -> None:
+    """Proposition 4.1's conditions (79)-(80) along the path, as information (issue: not a refusal)."""
+    cfg = exp.cfg
+    if cfg.controller.type != "nn_observer":
+        return
+    from torch_nnosc.control.stability import proposition_4_1
+
+    report = proposition_4_1(exp.controller.robot, exp.path.q, cfg.observer_gains(), cfg.run.batch_size)
+    log.info(report.summary())
+
+
+# --- train --------------------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from torch_nnosc._io import atomic_write_json, ensure_dir
+    from torch_nnosc._machine import describe
+    from torch_nnosc.workflow.checkpoint import load_controller, save_checkpoint
+    from torch_nnosc.workflow.config import config_to_dict, load_config
+    from torch_nnosc.workflow.experiment import Experiment, RunMetrics
+    from torch_nnosc.workflow.logger import NullLogger, TensorBoardLogger
+
+    if args.resume:
+        if args.out is None:
+            raise ConfigError("--resume needs --out DIR (the folder holding last.pt)")
+        out = Path(args.out)
+        if args.config is not None:
+            log.warning(
+                "--resume uses the config saved in %s; --config %s is ignored (use --set to change keys)",
+                out / "last.pt",
+                args.config,
+            )
+        if not (out / "last.pt").exists():
+            raise ConfigError(
+                f"--resume: no checkpoint {out / 'last.pt'} to resume (no pass has finished in {out} yet: "
+                "start the run again without --resume)"
+            )
+        controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
+        if args.robot is not None and args.robot != ckpt.get("robot", cfg.robot.model):
+            raise ConfigError(f"--robot {args.robot}: {out / 'last.pt'} was trained on {ckpt.get('robot')}")
+        start = int(ckpt["pass_index"]) + 1
+        if start >= cfg.warmup.passes:
+            raise ConfigError(
+                f"warmup.passes: {out / 'last.pt'} has done {start} of warmup.passes = {cfg.warmup.passes}: "
+                f"nothing to resume (--set warmup.passes=N with N > {start} adds passes)"
+            )
+        history = list(ckpt.get("metrics") or [])
+        rng = ckpt.get("plant_rng")
+    else:
+        cfg = load_config(args.config, args.set, robot=args.robot)
+        out = Path(args.out) if args.out else Path("runs") / cfg.name
+        if (out / "last.pt").exists():
+            raise ConfigError(f"{out / 'last.pt'} exists: use --resume to continue it or --out for a new folder")
+        controller, start, history, rng = None, 0, [], None
+        if cfg.warmup.passes < 1:
+            raise ConfigError(f"warmup.passes: {cfg.warmup.passes}: nothing to train (at least 1)")
+    ensure_dir(out)
+    exp = Experiment(cfg, controller)
+    if rng is not None:
+        try:
+            exp.plant.set_rng_state(rng)
+        except ConfigError as exc:
+            raise CheckpointError(f"{out / 'last.pt'}: plant_rng: {exc}") from None
+    if start:
+        log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", start, cfg.warmup.passes)
+    _stability_note(exp)
+    logger = (
+        TensorBoardLogger(out / "tb", purge_step=start * exp.steps_per_pass if start else None)
+        if cfg.logging.tensorboard
+        else NullLogger()
+    )
+    bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
+    log.info(
+        "training %s '%s' on %s: %d passes x %g s -> %s",
+        cfg.controller.type,
+        cfg.name,
+        exp.plant.robot.name,
+        cfg.warmup.passes,
+        cfg.warmup.seconds,
+        out,
+    )
+    _compile_note(cfg)
+    wall0 = time.perf_counter()
+    machine = describe()  # the passes' maxima depend on the CPU (README, "On the printed digits")
+
+    def on_pass(i, rec):
+        bar.close()
+        history.append(rec.metrics.to_dict())
+        atomic_write_json(out / "metrics.json", {"config": config_to_dict(cfg), "passes": history, "machine": machine})
+        log.info(_metrics_line(i, rec.metrics))
+        if rec.metrics.status != "ok":  # keep the last good checkpoint; the diverged weights are not saved
+            log.error(
+                "pass %d %s: %s; last good checkpoint: %s",
+                i + 1,
+                rec.metrics.status,
+                rec.metrics.message,
+                out / "last.pt" if (out / "last.pt").exists() else "none",
+            )
+            return
+        rng_state = exp.plant.rng_state()
+        # last.pt first: whenever any checkpoint of this pass exists, last.pt (what --resume reads) holds it
+        save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+        save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+
+    try:
+        _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
+        records = exp.warmup(start_pass=start, logger=logger, on_pass=on_pass, progress_factory=bar.factory(cfg.name))
+    except KeyboardInterrupt:
+        bar.close()
+        logger.close()
+        last = out / "last.pt"
+        log.error("interrupted; last good checkpoint: %s", last if last.exists() else "none yet")
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+    if history:
+        m = RunMetrics.from_dict(history[-1])
+        logger.hparams(
+            _hparams(cfg, "train"),
+            {"max_pos_mm": m.max_pos_mm, "max_ori_deg": m.max_ori_deg, "rms_pos_mm": m.rms_pos_mm},
+        )
+    logger.close()
+    wall = time.perf_counter() - wall0
+    log.info(
+        "done in %.0f s wall; checkpoints in %s (last.pt, pass_XX.pt), metrics in %s%s",
+        wall,
+        out,
+        out / "metrics.json",
+        f", TensorBoard: tensorboard --logdir {out}" if cfg.logging.tensorboard else "",
+    )
+    return EXIT_OK if all(r.metrics.status == "ok" for r in records) else EXIT_DIVERGED
+
+
+# --- eval ---------------------------------------------------------------------------------------
+def _model_line(label: str, e: dict) -> None:
+    log.info(
+        "%snetworks vs model along the run: |g_hat - gx|/|gx| mean %.3f (max %.3f), |M_hat - Mx|/|Mx| mean "
+        "%.3f (max %.3f), |(g_hat + tau_hat) - (gx + tau_x)|/|gx + tau_x| mean %.3f",
+        label,
+        e["g_rel_mean"],
+        e["g_rel_max"],
+        e["M_rel_mean"],
+        e["M_rel_max"],
+        e["g_plus_tau_rel_mean"],
+    )
+
+
+def cmd_eval(args) -> int:
+    from torch_nnosc._io import atomic_write_json, ensure_dir, ensure_file_target
+    from torch_nnosc._machine import describe
+    from torch_nnosc.workflow.checkpoint import load_controller
+    from torch_nnosc.workflow.config import config_to_dict
+    from torch_nnosc.workflow.experiment import Experiment, format_table1, table_row
+    from torch_nnosc.workflow.logger import NullLogger, TensorBoardLogger
+    from torch_nnosc.workflow.plots import save_run_figures
+
+    ckpt_path = Path(args.checkpoint)
+    out = Path(args.out) if args.out else ckpt_path.parent / "eval"
+    json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
+    if args.robot is not None and args.robot != ckpt.get("robot"):
+        raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {ckpt.get('robot')}")
+    # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
+    # loaded now so that both runs see the same file
+    beside = args.no_adapt and cfg.controller.type != "lagrangian"
+    live = load_controller(ckpt_path, adapt=True, overrides=args.set)[0] if beside else None
+    ensure_dir(out)
+    exp = Experiment(cfg, controller)
+    exp_live = Experiment(cfg, live) if live is not None else None
+    logger = TensorBoardLogger(out / "tb") if cfg.logging.tensorboard else NullLogger()
+    bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
+    log.info(
+        "evaluating %s (%s on %s, after warm-up pass %d%s): %g s, adaptation %s",
+        ckpt_path,
+        ckpt["controller_type"],
+        exp.plant.robot.name,
+        ckpt["pass_index"] + 1,
+        ", identified" if ckpt.get("identification") else "",
+        cfg.warmup.seconds,
+        "off (then on, for comparison)" if beside else ("off" if args.no_adapt else "on"),
+    )
+    _compile_note(cfg)
+    adaptive = None
+    try:
+        _graceful_interrupts(args)
+        rec = exp.run(logger=logger, progress=bar.factory(cfg.name + (" frozen" if beside else ""))(0, 0))
+        m = rec.metrics
+        logger.hparams(
+            _hparams(cfg, f"eval of {ckpt_path.name}"),
+            {"max_pos_mm": m.max_pos_mm, "max_ori_deg": m.max_ori_deg, "rms_pos_mm": m.rms_pos_mm},
+        )
+        if exp_live is not None:
+            adaptive = exp_live.run(progress=bar.factory(cfg.name + " adaptive")(0, 0)).metrics
+    finally:
+        bar.close()
+        logger.close()
+
+    def row(metrics, label=None):
+        entry = {
+            **table_row(cfg.controller.type, exp.plant.robot.name, metrics),
+            "measured": {"warnings": metrics.warnings, "saturation_fraction": metrics.saturation_fraction},
+        }
+        return {**entry, "label": label} if label else entry
+
+    rows = {cfg.name: row(m, "frozen weights" if beside else None)}
+    if adaptive is not None:
+        rows[f"{cfg.name} adaptive"] = row(adaptive, "adaptive (same weights)")
+    print(format_table1({"controllers": rows}))
+    compared = adaptive is not None and adaptive.status == "ok" and adaptive.max_pos_mm > 0
+    if compared:
+        log.info(
+            "frozen / adaptive max |e_pos|: %.2f (%.2f mm / %.2f mm)",
+            m.max_pos_mm / adaptive.max_pos_mm,
+            m.max_pos_mm,
+            adaptive.max_pos_mm,
+        )
+    for name, metrics in (("", m), ("adaptive run: ", adaptive)):
+        if metrics is None:
+            continue
+        if metrics.status != "ok":
+            log.error("%srun %s: %s", name, metrics.status, metrics.message)
+        for warning in metrics.warnings:
+            log.warning("%sWARNING: %s", name, warning)
+        if metrics.model_error:
+            _model_line("frozen run: " if (beside and not name) else name, metrics.model_error)
+    metrics = {
+        "checkpoint": str(ckpt_path),
+        "adapt": not args.no_adapt,
+        "metrics": m.to_dict(),
+        "config": config_to_dict(cfg),
+        "machine": describe(),
+    }
+    if adaptive is not None:
+        metrics["adaptive_metrics"] = adaptive.to_dict()
+        metrics["frozen_over_adaptive"] = m.max_pos_mm / adaptive.max_pos_mm if compared else None
+    if ckpt.get("identification"):
+        metrics["identification"] = ckpt["identification"]
+    atomic_write_json(out / "metrics.json", metrics)
+    if json_path is not None:
+        atomic_write_json(json_path, metrics)
+    figures = save_run_figures(rec, out, f"{cfg.name}, measured run" + (" (frozen weights)" if args.no_adapt else ""))
+    log.info("wrote %s and %s in %s", out / "metrics.json", ", ".join(p.name for p in figures), out)
+    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED  # the comparison run's divergence is logged above
+
+
+# --- identify -----------------------------------------------------------------------------------
+def cmd_identify(args) -> int:
+    from torch_nnosc._io import atomic_write_json, ensure_file_target
+    from torch_nnosc.errors import DivergenceError
+    from torch_nnosc.workflow.checkpoint import load_checkpoint
+    from torch_nnosc.workflow.identify import identify
+
+    ckpt_path = Path(args.checkpoint)
+    out = ensure_file_target(args.out or ckpt_path.parent / "identified.pt", "--out checkpoint")
+    json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    if json_path is not None and json_path.resolve() in (out.resolve(), ckpt_path.resolve()):
+        raise ConfigError(
+            f"--json {json_path}: would replace {'--out' if json_path.resolve() == out.resolve() else '--checkpoint'}"
+        )
+    if args.robot is not None:
+        robot = load_checkpoint(ckpt_path).get("robot")
+        if args.robot != robot:
+            raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {robot}")
+    bar = _Bar(False, 1e-3)
+
+    def ready(cfg) -> None:  # everything is checked: from here Ctrl-C stops cleanly, writing nothing
+        bar.enabled, bar.dt = cfg.logging.progress and not args.quiet, cfg.plant.control_period
+        _compile_note(cfg)
+        _graceful_interrupts(args)
+
+    try:
+        result = identify(
+            ckpt_path,
+            out,
+            paths=args.paths,
+            overrides=args.set,
+            progress_factory=lambda shape, i, n: bar.factory(f"identify {shape}")(i, n),
+            on_ready=ready,
+        )
+    except KeyboardInterrupt:
+        bar.close()
+        log.error("interrupted; nothing written (%s is unchanged)", out)
+        return EXIT_INTERRUPTED
+    except DivergenceError as exc:
+        bar.close()
+        log.error("%s", exc)
+        return EXIT_DIVERGED
+    finally:
+        bar.close()
+    if json_path is not None:
+        atomic_write_json(json_path, result.summary())
+    log.info(
+        "wrote %s in %.0f s wall; evaluate it frozen with: nnosc eval --checkpoint %s --no-adapt",
+        out,
+        result.wall_seconds,
+        out,
+    )
+    return EXIT_OK
+
+
+# --- compare ------------------------------------------------------------------------------------
+def cmd_compare(args) -> int:
+    from torch_nnosc._io import atomic_write_json, ensure_file_target
+    from torch_nnosc.workflow.config import PRESETS, load_config
+    from torch_nnosc.workflow.experiment import format_table1, run_table1
+
+    json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    shortcuts = (
+        ("passes", "warmup.passes"),
+        ("seconds", "warmup.seconds"),
+        ("shape", "trajectory.shape"),
+        ("size", "trajectory.size"),
+        ("period", "trajectory.period"),
+        ("offset", "trajectory.center_offset"),
+        ("payload", "plant.payload_mass"),
+        ("payload_at", "plant.payload_at"),
+    )
+    overrides = list(args.set or [])
+    for attr, key in shortcuts:
+        value = getattr(args, attr)
+        if value is not None:
+            overrides.append(f"{key}={list(value) if isinstance(value, list) else value}")
+    files = {}  # controller type -> a config file that replaces that type's preset
+    for path in args.config or []:
+        cfg = load_config(path, overrides, robot=args.robot)
+        if cfg.controller.type in files:
+            raise ConfigError(f"--config {path}: a second {cfg.controller.type} config (one per controller type)")
+        files[cfg.controller.type] = cfg
+    names = args.controllers or (list(files) if files and not args.all else list(PRESETS))
+    configs = {}
+    for name in names:
+        cfg = files.get(name) or load_config(name, overrides, robot=args.robot)
+        cfg.logging.tensorboard = False
+        configs[name] = cfg
+    bar = _Bar(not args.quiet, configs[names[0]].plant.control_period)
+    wall0 = time.perf_counter()
+
+    def report(line: str) -> None:
+        bar.close()
+        log.info(line)
+
+    try:
+        result = run_table1(configs, progress_factory=lambda name, i, n: bar.factory(name)(i, n), report=report)
+    finally:
+        bar.close()
+    result["command"] = "nnosc compare " + " ".join(args.argv)
+    result["wall_seconds"] = time.perf_counter() - wall0
+    print()
+    print(format_table1(result))
+    print(f"\nwall time {result['wall_seconds']:.0f} s")
+    if json_path is not None:
+        atomic_write_json(json_path, result)
+        log.info("wrote %s", json_path)
+    return EXIT_OK if all(r["status"] == "ok" for r in result["controllers"].values()) else EXIT_DIVERGED
+
+
+# --- tune ---------------------------------------------------------------------------------------
+_TUNE_WARMUP = (("warmup.passes", 2), ("warmup.seconds", 10.0))  # each candidate's evaluation, unless --set
+
+
+def cmd_tune(args) -> int:
+    from torch_nnosc.workflow.config import load_config
+    from torch_nnosc.workflow.tune import TuneSettings, parse_range, tune
+
+    cfg = load_config(args.config, args.set, robot=args.robot)
+    given = {item.split("=", 1)[0].strip() for item in args.set or []}
+    passes, seconds = (None if key in given else default for key, default in _TUNE_WARMUP)
+    ranges = dict(parse_range(item) for item in args.range or [])
+    settings = TuneSettings(
+        trials=args.trials,
+        batch=args.batch,
+        passes=passes,
+        seconds=seconds,
+        seed=args.seed,
+        params=args.params,
+        ranges=ranges,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"tune_{cfg.name}"
+    _compile_note(cfg)
+    from torch_nnosc.workflow import experiment  # noqa: F401 - the imports done, a Ctrl-C from here on is handled by tune()
+    from torch_nnosc.workflow.tune import _optuna
+
+    _optuna()
+    _graceful_interrupts(args)
+    try:
+        result = tune(
+            cfg,
+            settings,
+            out,
+            storage=args.storage,
+            study_name=args.study,
+            progress=cfg.logging.progress and not args.quiet,
+            report=log.info,
+        )
+    except KeyboardInterrupt:
+        log.error(
+            "interrupted: the running batch is lost (its trials are marked failed), the finished trials stay in "
+            "the study; rerun the same command to continue"
+        )
+        return EXIT_INTERRUPTED
+    if result.best_number is None:
+        log.error("no trial has completed yet in study %r (%s)", result.study_name, result.storage)
+        return EXIT_DIVERGED
+    log.info(
+        "done in %.0f s wall: %d trials added (%d ok, %d failed, %d rejected before simulation); "
+        "best trial %d: %.3f mm; %s",
+        result.wall_seconds,
+        result.trials_added,
+        result.completed,
+        result.failed,
+        result.rejected,
+        result.best_number,
+        result.best_value,
+        ", ".join(f"{k} = {v:.4g}" for k, v in result.best_params.items()),
+    )
+    log.info("wrote %s in %s; rerun the same command to add trials", ", ".join(p.name for p in result.files), out)
+    return EXIT_OK if result.completed else EXIT_DIVERGED
+
+
+def _paths(text: str) -> list[str]:
+    shapes = [p.strip() for p in text.split(",")]
+    bad = [p for p in shapes if p not in options(TrajectoryShape)]
+    if bad or not shapes:
+        raise argparse.ArgumentTypeError(
+            f"{bad[0] if bad else text!r} is not a trajectory shape (one or more of "
+            f"{', '.join(options(TrajectoryShape))}, comma-separated)"
+        )
+    return shapes
+
+
+def _non_negative_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the library's exit status for bad usage (2) and a one-line message."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    robots = options(EmbeddedRobot)
+    p = _Parser(
+        prog="nnosc",
+        description="NN adaptive operational-space control of a simulated arm "
+        "(Soewandito, Oetomo & Ang 2010): PUMA 560, UR5e, Panda or your own MJCF/URDF.",
+        epilog="exit status: 0 ok, 1 a run diverged, 2 bad input, 130 interrupted",
+    )
+    p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        default=[],
+        help="override a config key (dotted, YAML value), e.g. --set warmup.passes=3; repeatable",
+    )
+    common.add_argument(
+        "--robot",
+        metavar="ROBOT",
+        help=f"{' | '.join(robots)} | path/to/model.xml|.urdf (default: the config's, puma560)",
+    )
+    common.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    t = sub.add_parser("train", parents=[common], help="run the warm-up passes and save checkpoints")
+    t.add_argument(
+        "--config",
+        help=f"YAML file or preset name ({', '.join(options(ControllerType))}); "
+        "default: the robot's nn_observer preset",
+    )
+    t.add_argument("--out", help="output folder (default runs/<name>)")
+    t.add_argument("--resume", action="store_true", help="continue the run saved in --out DIR/last.pt")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", parents=[common], help="measured run with saved weights; metrics and figures")
+    e.add_argument("--checkpoint", required=True, help="a checkpoint written by nnosc train")
+    e.add_argument("--out", help="output folder (default: <checkpoint folder>/eval)")
+    e.add_argument(
+        "--no-adapt",
+        action="store_true",
+        help="freeze the weights during the run (an adaptive run of the same weights is reported beside it)",
+    )
+    e.add_argument("--json", help="also write the metrics to this JSON file")
+    e.set_defaults(func=cmd_eval)
+
+    d = sub.add_parser(
+        "identify",
+        parents=[common],
+        help="refit the ghat_x and tauhat_x output layers after warm-up, so frozen weights hold a model",
+        description="Run logged runs (adaptation on) from a checkpoint on each path, refit the output layers of "
+        "the gravity and friction networks by ridge least squares (identify.* keys of the config) and write a "
+        "new checkpoint; evaluate it with nnosc eval --no-adapt.",
+    )
+    d.add_argument("--checkpoint", required=True, help="a checkpoint of nnosc train (or of nnosc identify)")
+    d.add_argument("--out", help="the new checkpoint (default: <checkpoint folder>/identified.pt)")
+    d.add_argument(
+        "--paths",
+        type=_paths,
+        metavar="SHAPE[,SHAPE...]",
+        help=f"trajectories of the logged runs, from {', '.join(options(TrajectoryShape))} "
+        "(default: the config's identify.paths, circle,figure_eight,sweep)",
+    )
+    d.add_argument("--json", help="also write the fit report and the logged runs' metrics to this JSON file")
+    d.set_defaults(func=cmd_identify)
+
+    c = sub.add_parser("compare", parents=[common], help="Table 1: all three controllers beside the paper")
+    c.add_argument("--passes", type=_positive_int, help="warm-up passes (default 5)")
+    c.add_argument("--seconds", type=_positive_float, help="length of each pass and of the measured run (default 60)")
+    c.add_argument("--json", help="write the results to this JSON file")
+    c.add_argument("--shape", choices=options(TrajectoryShape), help="trajectory shape")
+    c.add_argument("--size", type=_positive_float, help="circle radius / figure-eight size [m]")
+    c.add_argument("--period", type=_positive_float, help="trajectory period [s]")
+    c.add_argument("--offset", type=_finite_float, nargs=3, metavar=("X", "Y", "Z"), help="start/centre offset [m]")
+    c.add_argument(
+        "--payload", type=_non_negative_float, metavar="KG", help="payload at the tool, unknown to the controllers"
+    )
+    c.add_argument(
+        "--payload-at",
+        type=_non_negative_float,
+        metavar="S",
+        help="time of each run at which the payload is picked up (default 0: from the start)",
+    )
+    c.add_argument(
+        "--controllers", nargs="+", choices=options(ControllerType), help="subset of controllers (default: all three)"
+    )
+    c.add_argument(
+        "--config",
+        action="append",
+        metavar="FILE",
+        help="a config (e.g. nnosc tune's best.yaml) that replaces its controller type's preset; repeatable; "
+        "with --config only those controllers run unless --all",
+    )
+    c.add_argument("--all", action="store_true", help="with --config: also run the other controllers' presets")
+    c.set_defaults(func=cmd_compare)
+
+    u = sub.add_parser(
+        "tune",
+        parents=[common],
+        help="search the gains with Optuna, B candidates simulated as one batch",
+        description="Search the controller's gains with Optuna: each batch of B candidates runs as one batch of "
+        "B robots (warm-up passes, then the measured run; default 2 passes of 10 s, change with --set "
+        "warmup.passes=N --set warmup.seconds=S); a candidate that violates the forward-Euler stability "
+        "products is never simulated. The study persists in --storage: rerun the same command to add trials.",
+    )
+    u.add_argument(
+        "--config",
+        help=f"base config: YAML file or preset name ({', '.join(options(ControllerType))}); "
+        "default: the robot's nn_observer preset",
+    )
+    u.add_argument("--trials", type=_positive_int, default=32, help="trials to add (simulated candidates; default 32)")
+    u.add_argument("--batch", type=_positive_int, default=8, help="candidates simulated together (default 8)")
+    u.add_argument(
+        "--storage",
+        metavar="URL|FILE",
+        help="Optuna storage: an SQLAlchemy URL (sqlite:///study.db, postgresql://...) or a journal file path "
+        "(default: sqlite:///DIR/study.db)",
+    )
+    u.add_argument("--study", metavar="NAME", help="study name (default: the config's name)")
+    u.add_argument("--out", metavar="DIR", help="output folder (default runs/tune_<name>)")
+    u.add_argument(
+        "--params", nargs="+", metavar="NAME", help="search only these parameters (default: all of the controller's)"
+    )
+    u.add_argument(
+        "--range",
+        action="append",
+        metavar="NAME=LOW:HIGH",
+        default=[],
+        help="change a parameter's search range; repeatable",
+    )
+    u.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    u.set_defaults(func=cmd_tune)
+    return p
+
+
+def _configure_logging(verbose: bool) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root = logging.getLogger("torch_nnosc")
+    root.handlers[:] = [handler]
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    root.propagate = False
+
+
+_STARTUP_COMMANDS = ("train", "eval", "identify", "compare", "tune")
+
+
+class _Interrupts:
+    """Ctrl-C during start-up (imports, the model and kernel compilation, the trajectory check) ends the
+    command at once with one line and exit 130: a KeyboardInterrupt raised inside an import or a C++
+    callback leaves half-imported modules behind (later errors and tracebacks) or aborts the process, and
+    nothing has been written yet. A command switches to ordinary KeyboardInterrupts
+    (:func:`_graceful_interrupts`) where it has something to clean up: the training loop, the runs.
+    Only in the main thread, and only where SIGINT has Python's default handler (not when ignored)."""
+
+    def __init__(self, prog: str):
+        self.line = f"{prog}: interrupted\n".encode()
+        self.previous = None
+
+    def __enter__(self):
+        main_thread = threading.current_thread() is threading.main_thread()
+        if main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self.previous = signal.signal(signal.SIGINT, self._exit_now)
+        return self
+
+    def _exit_now(self, signum, frame):
+        try:
+            sys.stderr.flush()
+            os.write(2, self.line)
+        finally:
+            os._exit(EXIT_INTERRUPTED)
+
+    def graceful(self) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            self.previous = None
+
+
+def _graceful_interrupts(args) -> None:
+    interrupts = getattr(args, "interrupts", None)
+    if interrupts is not None:
+        interrupts.graceful()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the command renders nothing with MuJoCo: no OpenGL probe (GLFW's starts a Python child process,
+    # which a Ctrl-C at start-up would make print its own traceback)
+    os.environ.setdefault("MUJOCO_GL", "disable")
+    with _Interrupts("nnosc"):
+        args = _parser().parse_args(argv)
+    args.argv = argv
+    _configure_logging(args.verbose)
+    try:
+        if args.command not in _STARTUP_COMMANDS:
+            return args.func(args)
+        with _Interrupts(f"nnosc {args.command}") as args.interrupts:
+            return args.func(args)
+    except NNOSCError as exc:
+        print(f"nnosc {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # disk full, permission denied, ...: the last good output stays
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"nnosc {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"nnosc {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

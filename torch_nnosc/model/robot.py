@@ -1,0 +1,526 @@
+"""The robot description: any serial arm, read through MuJoCo's own compiler.
+
+A model file (MJCF or URDF, embedded or the user's) is parsed and compiled by ``mujoco.MjSpec``,
+so every MJCF feature MuJoCo supports — default classes, ``euler``/``axisangle``/``quat``,
+``fullinertia``, ``<frame>``, includes — and URDF work without parsing code here. From the
+compiled ``MjModel`` (at q = 0, with ``mj_kinematics``) this module extracts a
+:class:`RobotDescription`: one :class:`Link` per hinge with the joint frame, axis, range,
+armature, damping and the composite inertia of the moving body and every body rigidly fixed to
+it. The pytorch-kinematics chain (:mod:`torch_nnosc.model.kinematics`), the batched RNEA
+(:mod:`torch_nnosc.model.dynamics`) and the plant (:mod:`torch_nnosc.sim.plant`) are all built from it, so
+simulation and control read the same numbers. This module compiles models; only
+:mod:`torch_nnosc.sim.plant` steps them.
+
+Frames. Link i's frame sits on joint i's axis (MuJoCo's ``jnt_pos`` in the body, so a joint
+with an offset is placed exactly) with the body's orientation; the joint rotates that frame
+about ``axis`` through its origin. ``pos``/``quat`` place it in link i−1's frame (the world for
+i = 0, which folds in any fixed base bodies).
+
+Robot facts MJCF has no field for come from ``<custom><numeric>`` elements of the model, or from
+a sidecar ``<model stem>.nnosc.yaml`` beside it (for URDF), each with one value per joint:
+
+=============================  ============================================  ===================
+name                           meaning                                       default
+=============================  ============================================  ===================
+``coulomb_pos``                Coulomb level for q̇ > 0 [N m] (eq. 6)         0
+``coulomb_neg``                Coulomb level for q̇ < 0 [N m], magnitude      0
+``stiction``                   extra breakaway torque τ_sti [N m]            0
+``stribeck_decay``             τ_dec [s²/rad²]                               0
+``gear_ratio``                 G (informational; sets the encoder below)     1
+``encoder_counts_per_motor_rev`` counts per motor revolution                 —
+``encoder_resolution``         one encoder count at the joint [rad]          2π / 2²⁰
+=============================  ============================================  ===================
+
+Viscous friction is the joint ``damping``; the rotor inertia is the joint ``armature``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from torch_nnosc.choices import EmbeddedRobot, options
+from torch_nnosc.errors import ModelFileError
+
+__all__ = [
+    "Link",
+    "RobotDescription",
+    "load_robot",
+    "model_spec",
+    "robot_path",
+    "EMBEDDED_ROBOTS",
+    "DEFAULT_ENCODER_RESOLUTION",
+    "FACT_NAMES",
+]
+
+EMBEDDED_ROBOTS: tuple[str, ...] = options(EmbeddedRobot)
+DEFAULT_ENCODER_RESOLUTION = 2.0 * math.pi / 2**20  # [rad] a 20-bit absolute encoder at the joint
+FACT_NAMES = (
+    "coulomb_pos",
+    "coulomb_neg",
+    "stiction",
+    "stribeck_decay",
+    "gear_ratio",
+    "encoder_counts_per_motor_rev",
+    "encoder_resolution",
+)
+_HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+_JOINT_TYPES = {
+    int(mujoco.mjtJoint.mjJNT_FREE): "free",
+    int(mujoco.mjtJoint.mjJNT_BALL): "ball",
+    int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
+    _HINGE: "hinge",
+}
+_EE_SITE_DEFAULTS = ("ee", "attachment_site")
+
+
+@dataclass(frozen=True)
+class Link:
+    """One moving link of the serial chain, with the hinge that moves it (frames: module docstring)."""
+
+    name: str  # the MuJoCo body driven by the joint
+    joint: str
+    pos: np.ndarray  # (3,) [m], joint frame origin in the previous link's frame (world for link 0)
+    quat: np.ndarray  # (4,) unit quaternion (w, x, y, z), joint frame axes in the previous frame
+    axis: np.ndarray  # (3,) unit hinge axis in the joint frame
+    range: tuple[float, float]  # joint limits [rad] (±inf when the joint is not limited)
+    armature: float  # rotor inertia reflected to the joint [kg m²]
+    damping: float  # viscous friction [N m s/rad]
+    mass: float  # [kg], the body and every body rigidly attached to it
+    com: np.ndarray  # (3,) [m], centre of mass in the joint frame
+    inertia: np.ndarray  # (3, 3) [kg m²], about the centre of mass, joint-frame axes
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    """Everything torch_nnosc knows about a serial arm, read from its compiled model.
+
+    Friction follows eq. (6) of the paper (joint side):
+    ``τ_fric(q̇) = damping q̇ + [coulomb + stiction exp(−stribeck_decay q̇²)] sgn(q̇)`` with
+    ``coulomb = coulomb_pos`` for ``q̇ > 0`` and ``coulomb_neg`` for ``q̇ < 0``.
+    """
+
+    name: str
+    path: Path
+    links: tuple[Link, ...]
+    ee_site: str
+    ee_pos: np.ndarray  # (3,) [m], end-effector site in the last link's frame
+    ee_quat: np.ndarray  # (4,) site orientation (w, x, y, z) in the last link's frame
+    gravity: np.ndarray  # (3,) [m/s²]
+    timestep: float  # physics step [s]
+    torque_limit: np.ndarray  # (n,) [N m]
+    coulomb_pos: np.ndarray  # (n,) [N m]
+    coulomb_neg: np.ndarray  # (n,) [N m], magnitude
+    stiction: np.ndarray  # (n,) [N m]
+    stribeck_decay: np.ndarray  # (n,) [s²/rad²]
+    gear_ratio: np.ndarray  # (n,)
+    encoder_resolution: np.ndarray  # (n,) [rad], one encoder count at the joint
+    keyframes: dict[str, np.ndarray] = field(default_factory=dict)
+    fact_sources: dict[str, str] = field(default_factory=dict)  # fact -> "model", "sidecar" or "default"
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.links)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(link.joint for link in self.links)
+
+    @property
+    def joint_limits(self) -> np.ndarray:
+        """(n, 2) [rad] lower and upper joint limits."""
+        return np.array([link.range for link in self.links], dtype=np.float64)
+
+    @property
+    def armature(self) -> np.ndarray:
+        return np.array([link.armature for link in self.links])
+
+    @property
+    def viscous(self) -> np.ndarray:
+        """(n,) [N m s/rad] joint viscous friction (the joint damping)."""
+        return np.array([link.damping for link in self.links])
+
+    @property
+    def is_redundant(self) -> bool:
+        """More joints than the six task-space coordinates."""
+        return self.n_dof > 6
+
+    def keyframe(self, name: str) -> np.ndarray:
+        """(n,) [rad] the joint angles of a named pose (``home``; the PUMA also has ``qz``, ``qr``, ...)."""
+        try:
+            return self.keyframes[name].copy()
+        except KeyError:
+            known = ", ".join(sorted(self.keyframes)) or "none"
+            raise ModelFileError(f"{self.path}: no keyframe named {name!r} (known: {known})") from None
+
+
+def _readonly(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.flags.writeable = False
+    return a
+
+
+def robot_path(model: str | os.PathLike) -> Path:
+    """The file of an embedded robot (``puma560``, ``ur5e``, ``panda``) or a user's model path."""
+    if str(model) in EMBEDDED_ROBOTS:
+        return Path(str(resources.files("torch_nnosc.model") / "assets" / f"{model}.xml"))
+    path = Path(model)
+    if not path.is_file():
+        raise ModelFileError(
+            f"robot model not found: {model} (embedded robots: {', '.join(EMBEDDED_ROBOTS)}, "
+            "or a path to an .xml (MJCF) or .urdf file)"
+        )
+    if path.suffix.lower() not in (".xml", ".mjcf", ".urdf"):
+        raise ModelFileError(f"{path}: expected an MJCF (.xml) or URDF (.urdf) file")
+    return path
+
+
+def model_spec(model: str | os.PathLike, ee_site: str | None = None) -> mujoco.MjSpec:
+    """A fresh ``MjSpec`` of the model, visual-only geometry discarded and missing meshes skipped
+    where they carry no physics. Raises :class:`ModelFileError` with MuJoCo's own message.
+
+    URDF has no sites: for a ``.urdf`` file a site is added at the origin of the link named
+    ``ee_site`` (default: the last link of the tree), named like that link (default ``"ee"``).
+    """
+    path = robot_path(model)
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except (ValueError, mujoco.FatalError) as exc:
+        raise ModelFileError(f"MuJoCo could not read {path}: {_message(exc)}") from None
+    spec.compiler.discardvisual = True
+    _drop_missing_meshes(spec, path)
+    if path.suffix.lower() == ".urdf":
+        _add_urdf_site(spec, path, ee_site)
+    return spec
+
+
+def _message(exc: BaseException) -> str:
+    """MuJoCo's whole message on one line (it names the element and the line after the first)."""
+    text = " ".join(str(exc).split())
+    return (text or type(exc).__name__)[:500]
+
+
+def urdf_site_name(ee_site: str | None) -> str:
+    """The end-effector site name of a URDF robot (see :func:`model_spec`)."""
+    return ee_site or "ee"
+
+
+def _add_urdf_site(spec: mujoco.MjSpec, path: Path, ee_site: str | None) -> None:
+    bodies = [b for b in spec.bodies if b.name != "world"]
+    if not bodies:
+        raise ModelFileError(f"{path}: the URDF has no links")
+    if ee_site is not None:
+        body = spec.body(ee_site)
+        if body is None:
+            raise ModelFileError(
+                f"{path}: no link named {ee_site!r} for the end-effector site; links: "
+                f"{', '.join(b.name for b in bodies)} (set robot.ee_site)"
+            )
+    else:
+        body = bodies[-1]  # depth-first order: the last link is a leaf
+    body.add_site(name=urdf_site_name(ee_site), pos=[0.0, 0.0, 0.0])
+
+
+def _drop_missing_meshes(spec: mujoco.MjSpec, path: Path) -> None:
+    """Delete geoms whose mesh file is absent when nothing physical depends on them; refuse otherwise."""
+    base = Path(spec.modelfiledir or path.parent)
+    meshdir = Path(spec.meshdir) if spec.meshdir else Path()
+    for mesh in list(spec.meshes):
+        if not mesh.file:
+            continue
+        file = Path(mesh.file)
+        candidates = [file] if file.is_absolute() else [base / meshdir / file, base / file]
+        if any(c.is_file() for c in candidates):
+            continue
+        name = mesh.name or file.stem
+        users = [g for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH and g.meshname == name]
+        for geom in users:
+            body = geom.parent
+            if body.name != "world" and not body.explicitinertial:
+                raise ModelFileError(
+                    f"{path}: mesh file {mesh.file!r} is missing and cannot be skipped: body "
+                    f"{body.name!r} takes its mass and inertia from it (give the body an "
+                    "explicit <inertial>, or provide the mesh)"
+                )
+        for geom in users:
+            spec.delete(geom)
+        spec.delete(mesh)
+
+
+def compile_model(spec: mujoco.MjSpec, path: Path) -> mujoco.MjModel:
+    try:
+        return spec.compile()
+    except (ValueError, mujoco.FatalError) as exc:
+        raise ModelFileError(f"MuJoCo could not compile {path}: {_message(exc)}") from None
+
+
+def load_robot(model: str | os.PathLike = "puma560", ee_site: str | None = None) -> RobotDescription:
+    """Describe a serial arm from its model file.
+
+    Args:
+        model: an embedded robot (``"puma560"``, ``"ur5e"``, ``"panda"``) or a path to an MJCF or
+            URDF file.
+        ee_site: the end-effector site; default ``"ee"``, else ``"attachment_site"`` (Menagerie).
+
+    Raises:
+        ModelFileError: the file is missing or does not compile (MuJoCo's message is passed on),
+            the site does not exist, the arm has a free/slide/ball joint or branches, or some joint
+            has no torque actuator.
+    """
+    path = robot_path(model)
+    key = str(model) if str(model) in EMBEDDED_ROBOTS else str(path.resolve())
+    return _load_cached(key, path, ee_site, path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _load_cached(key: str, path: Path, ee_site: str | None, mtime: int) -> RobotDescription:
+    del key, mtime  # cache keys: a changed file is read again
+    spec = model_spec(path, ee_site)
+    mjm = compile_model(spec, path)
+    if path.suffix.lower() == ".urdf":
+        ee_site = urdf_site_name(ee_site)
+    return _describe(mjm, path, ee_site, spec.modelname or path.stem)
+
+
+def _name(mjm: mujoco.MjModel, obj: mujoco.mjtObj, i: int) -> str:
+    return mujoco.mj_id2name(mjm, obj, i) or f"#{i}"
+
+
+def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -> RobotDescription:
+    site = _find_site(mjm, path, ee_site)
+    chain = _chain_bodies(mjm, path, int(mjm.site_bodyid[site]), _name(mjm, mujoco.mjtObj.mjOBJ_SITE, site))
+    n = len(chain)
+    data = mujoco.MjData(mjm)
+    mujoco.mj_kinematics(mjm, data)
+
+    # each body belongs to its nearest moving ancestor (or to the fixed base: index -1)
+    moving = {int(mjm.jnt_bodyid[j]): i for i, j in enumerate(chain)}
+    owner = np.full(mjm.nbody, -1)
+    for b in range(1, mjm.nbody):
+        parent = int(mjm.body_parentid[b])
+        owner[b] = moving.get(b, owner[parent] if parent else -1)
+
+    frames = []  # (R, p) of each joint frame in the world at q = 0
+    for j in chain:
+        b = int(mjm.jnt_bodyid[j])
+        frames.append((data.xmat[b].reshape(3, 3).copy(), data.xanchor[j].copy()))
+
+    links = []
+    prev_R, prev_p = np.eye(3), np.zeros(3)
+    for i, j in enumerate(chain):
+        R, p = frames[i]
+        mass, com, inertia = _composite_inertia(mjm, data, np.flatnonzero(owner == i), R, p)
+        rel_R = prev_R.T @ R
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rel_R.flatten())
+        dof = int(mjm.jnt_dofadr[j])
+        limited = bool(mjm.jnt_limited[j])
+        lo, hi = (float(v) for v in mjm.jnt_range[j]) if limited else (-math.inf, math.inf)
+        axis = np.array(mjm.jnt_axis[j], dtype=np.float64)
+        links.append(
+            Link(
+                name=_name(mjm, mujoco.mjtObj.mjOBJ_BODY, int(mjm.jnt_bodyid[j])),
+                joint=_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j),
+                pos=_readonly(prev_R.T @ (p - prev_p)),
+                quat=_readonly(quat / np.linalg.norm(quat)),
+                axis=_readonly(axis / np.linalg.norm(axis)),
+                range=(lo, hi),
+                armature=float(mjm.dof_armature[dof]),
+                damping=float(mjm.dof_damping[dof]),
+                mass=mass,
+                com=_readonly(com),
+                inertia=_readonly(inertia),
+            )
+        )
+        prev_R, prev_p = R, p
+
+    ee_R = prev_R.T @ data.site_xmat[site].reshape(3, 3)
+    ee_quat = np.zeros(4)
+    mujoco.mju_mat2Quat(ee_quat, ee_R.flatten())
+    facts, sources = _facts(mjm, path, n)
+    return RobotDescription(
+        name=name,
+        path=path,
+        links=tuple(links),
+        ee_site=_name(mjm, mujoco.mjtObj.mjOBJ_SITE, site),
+        ee_pos=_readonly(prev_R.T @ (data.site_xpos[site] - prev_p)),
+        ee_quat=_readonly(ee_quat),
+        gravity=_readonly(mjm.opt.gravity),
+        timestep=float(mjm.opt.timestep),
+        torque_limit=_readonly(_torque_limits(mjm, path, chain)),
+        keyframes={_name(mjm, mujoco.mjtObj.mjOBJ_KEY, k): _readonly(mjm.key_qpos[k]) for k in range(mjm.nkey)},
+        fact_sources=sources,
+        **facts,
+    )
+
+
+def _find_site(mjm: mujoco.MjModel, path: Path, ee_site: str | None) -> int:
+    names = [_name(mjm, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(mjm.nsite)]
+    wanted = [ee_site] if ee_site else [s for s in _EE_SITE_DEFAULTS if s in names][:1]
+    if not wanted or wanted[0] not in names:
+        asked = f"no site named {ee_site!r}" if ee_site else f"no end-effector site ({' or '.join(_EE_SITE_DEFAULTS)})"
+        raise ModelFileError(f"{path}: {asked}; sites in the model: {', '.join(names) or 'none'} (set robot.ee_site)")
+    return names.index(wanted[0])
+
+
+def _chain_bodies(mjm: mujoco.MjModel, path: Path, site_body: int, site_name: str) -> list[int]:
+    """Joint ids from the base to the site's body; refuse non-hinges, extra joints and branches."""
+    for j in range(mjm.njnt):
+        kind = int(mjm.jnt_type[j])
+        if kind != _HINGE:
+            raise ModelFileError(
+                f"{path}: joint {_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)!r} is a "
+                f"{_JOINT_TYPES.get(kind, kind)} joint; torch_nnosc needs a serial arm of hinges"
+            )
+    path_bodies = []
+    b = site_body
+    while b != 0:
+        path_bodies.append(b)
+        b = int(mjm.body_parentid[b])
+    path_bodies.reverse()
+    on_path = set(path_bodies)
+    for j in range(mjm.njnt):
+        body = int(mjm.jnt_bodyid[j])
+        if body not in on_path:
+            raise ModelFileError(
+                f"{path}: the kinematic tree branches: joint "
+                f"{_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)!r} of body "
+                f"{_name(mjm, mujoco.mjtObj.mjOBJ_BODY, body)!r} is not on the chain to site "
+                f"{site_name!r}"
+            )
+    chain = []
+    for b in path_bodies:
+        num = int(mjm.body_jntnum[b])
+        if num > 1:
+            raise ModelFileError(
+                f"{path}: body {_name(mjm, mujoco.mjtObj.mjOBJ_BODY, b)!r} has {num} joints; "
+                "each link needs exactly one hinge"
+            )
+        if num == 1:
+            chain.append(int(mjm.body_jntadr[b]))
+    if not chain:
+        raise ModelFileError(f"{path}: no hinge joints between the base and site {site_name!r}")
+    return chain
+
+
+def _composite_inertia(mjm, data, bodies, R, p):
+    """Mass, centre of mass and inertia (about the COM) of rigidly joined bodies, in frame (R, p)."""
+    mass = float(sum(mjm.body_mass[b] for b in bodies))
+    if mass <= 0.0:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    com = sum(mjm.body_mass[b] * data.xipos[b] for b in bodies) / mass
+    inertia = np.zeros((3, 3))
+    for b in bodies:
+        Ri = data.ximat[b].reshape(3, 3)
+        d = data.xipos[b] - com
+        inertia += Ri @ np.diag(mjm.body_inertia[b]) @ Ri.T + mjm.body_mass[b] * (d @ d * np.eye(3) - np.outer(d, d))
+    return mass, R.T @ (com - p), R.T @ inertia @ R
+
+
+def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndarray:
+    """Per chain joint, the torque its actuator can exert: forcerange, or a motor's gear × ctrlrange,
+    or the joint's actuatorfrcrange."""
+    limits = np.full(len(chain), np.nan)
+    for a in range(mjm.nu):
+        if int(mjm.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            continue
+        joint = int(mjm.actuator_trnid[a, 0])
+        if joint not in chain:
+            continue
+        i = chain.index(joint)
+        gear = abs(float(mjm.actuator_gear[a, 0]))
+        name = _name(mjm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        if mjm.actuator_forcelimited[a]:
+            limit = float(np.min(np.abs(mjm.actuator_forcerange[a])))
+        elif (
+            mjm.actuator_ctrllimited[a]
+            and int(mjm.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+            and int(mjm.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)
+        ):
+            limit = gear * abs(float(mjm.actuator_gainprm[a, 0])) * float(np.min(np.abs(mjm.actuator_ctrlrange[a])))
+        elif mjm.jnt_actfrclimited[joint]:
+            limit = float(np.min(np.abs(mjm.jnt_actfrcrange[joint])))
+        else:
+            raise ModelFileError(
+                f"{path}: actuator {name!r} has no force range (forcerange, a motor's ctrlrange, "
+                "or the joint's actuatorfrcrange): its torque limit is unknown"
+            )
+        if not limit > 0:
+            raise ModelFileError(f"{path}: actuator {name!r} has a zero torque limit")
+        limits[i] = limit if np.isnan(limits[i]) else min(limits[i], limit)
+    for i in np.flatnonzero(np.isnan(limits)):  # no actuator: a URDF's effort limit (actuatorfrcrange)
+        if mjm.jnt_actfrclimited[chain[i]] and np.min(np.abs(mjm.jnt_actfrcrange[chain[i]])) > 0:
+            limits[i] = float(np.min(np.abs(mjm.jnt_actfrcrange[chain[i]])))
+    missing = [_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, chain[i]) for i in np.flatnonzero(np.isnan(limits))]
+    if missing:
+        raise ModelFileError(
+            f"{path}: {mjm.nu} actuators for {len(chain)} joints: no joint actuator drives {', '.join(missing)}"
+        )
+    return limits
+
+
+def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict, dict]:
+    found: dict[str, tuple[np.ndarray, str]] = {}
+    for k in range(mjm.nnumeric):
+        name = _name(mjm, mujoco.mjtObj.mjOBJ_NUMERIC, k)
+        if name in FACT_NAMES:
+            adr, size = int(mjm.numeric_adr[k]), int(mjm.numeric_size[k])
+            found[name] = (np.array(mjm.numeric_data[adr : adr + size], dtype=np.float64), "model")
+    sidecar = path.with_name(path.stem + ".nnosc.yaml")
+    if sidecar.is_file():
+        import yaml
+
+        try:
+            extra = yaml.safe_load(sidecar.read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ModelFileError(f"{sidecar}: cannot read the robot facts ({_message(exc)})") from None
+        if not isinstance(extra, dict):
+            raise ModelFileError(f"{sidecar}: expected a mapping of fact names to lists")
+        for name, values in extra.items():
+            if name not in FACT_NAMES:
+                raise ModelFileError(f"{sidecar}: unknown robot fact {name!r} (known: {', '.join(FACT_NAMES)})")
+            if name in found:
+                raise ModelFileError(f"{sidecar}: {name!r} is given in the model too")
+            try:
+                found[name] = (np.array(values, dtype=np.float64).reshape(-1), "sidecar")
+            except (TypeError, ValueError):
+                raise ModelFileError(f"{sidecar}: {name} must be a list of numbers") from None
+    for name, (values, source) in found.items():
+        if values.shape != (n,) or not np.all(np.isfinite(values)):
+            raise ModelFileError(
+                f"{path}: robot fact {name!r} ({source}) needs {n} finite numbers, got {values.tolist()}"
+            )
+        if name == "gear_ratio":
+            bad, need = np.any(values == 0), "non-zero"
+        elif name in ("encoder_counts_per_motor_rev", "encoder_resolution"):
+            bad, need = np.any(values <= 0), "positive"
+        else:
+            bad, need = np.any(values < 0), "non-negative"
+        if bad:
+            raise ModelFileError(f"{path}: robot fact {name!r} ({source}) must be {need}, got {values.tolist()}")
+
+    def fact(name: str, default: float) -> tuple[np.ndarray, str]:
+        return found.get(name, (np.full(n, default), "default"))
+
+    out, sources = {}, {}
+    for name in ("coulomb_pos", "coulomb_neg", "stiction", "stribeck_decay"):
+        out[name], sources[name] = fact(name, 0.0)
+    out["gear_ratio"], sources["gear_ratio"] = fact("gear_ratio", 1.0)
+    if "encoder_resolution" in found and "encoder_counts_per_motor_rev" in found:
+        raise ModelFileError(f"{path}: give encoder_resolution or encoder_counts_per_motor_rev, not both")
+    if "encoder_counts_per_motor_rev" in found:
+        counts, src = found["encoder_counts_per_motor_rev"]
+        out["encoder_resolution"] = 2.0 * math.pi / (counts * np.abs(out["gear_ratio"]))
+        sources["encoder_resolution"] = src
+    else:
+        out["encoder_resolution"], sources["encoder_resolution"] = fact(
+            "encoder_resolution", DEFAULT_ENCODER_RESOLUTION
+        )
+    return {k: _readonly(v) for k, v in out.items()}, sources

@@ -1,0 +1,252 @@
+"""Checkpoints: atomic saves, safe loads, and controllers rebuilt from saved weights.
+
+A checkpoint is a plain dictionary of tensors, numbers, strings and lists (no pickled objects),
+so it loads with ``torch.load(path, weights_only=True)`` and nothing in it can execute code:
+
+    format, format_version, package_version, created   provenance
+    controller_type, robot, batch_size                   what it fits
+    config                                               the full ExperimentConfig as plain data
+    state_dict                                           weights Ŵ, V̂, gains, observer/filter state
+    pass_index, passes, metrics                          warm-up progress (per-pass RunMetrics dicts)
+    plant_rng                                            the measurement-noise generator (exact resume)
+    identification                                       written by ``nnosc identify``: the fit's report
+
+:func:`save_checkpoint` writes through :func:`torch_nnosc._io.atomic_write` (temporary file,
+fsync, rename, fsync of the folder), so a crash or a kill mid-save leaves the previous file intact.
+
+:func:`load_controller` rebuilds the controller. By default it **starts fresh**: the learned
+weights are loaded and the observer and filters are reset (the arm of a new run is at rest,
+wherever the saved run ended); ``continue_run=True`` keeps the saved observer/filter state too
+(resuming the very run that was saved).
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime as _dt
+import os
+import pickle
+import re
+from pathlib import Path
+
+import torch
+
+from torch_nnosc import __version__
+from torch_nnosc._io import atomic_write
+from torch_nnosc.choices import ControllerType
+from torch_nnosc.control.controllers import TaskSpaceController
+from torch_nnosc.errors import CheckpointError, ConfigError
+from torch_nnosc.workflow.build import build_controller
+from torch_nnosc.workflow.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
+
+__all__ = ["save_checkpoint", "load_checkpoint", "load_controller", "load_weights_"]
+
+FORMAT = "torch_nnosc.workflow.checkpoint"
+FORMAT_VERSION = 2
+_REQUIRED = {
+    "format": str,
+    "format_version": int,
+    "controller_type": str,
+    "batch_size": int,
+    "config": dict,
+    "state_dict": dict,
+    "pass_index": int,
+}
+_OPTIONAL = {"robot": str, "passes": int, "metrics": list, "plant_rng": dict, "identification": dict}
+# learned or run-time state; every other buffer (gains, bounds, model parameters) follows the config
+_WEIGHT_KEYS = ("networks.",)
+_RUN_STATE_KEYS = tuple(
+    ["observer.z", "observer.q_hat", "observer.initialized"]
+    + [f"{f}.{k}" for f in ("velocity_filter", "posture_filter") for k in ("q_prev", "stages", "initialized")]
+)  # exact names: a filter's alpha is a gain and follows the config
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    controller: TaskSpaceController,
+    cfg: ExperimentConfig,
+    pass_index: int,
+    passes: int,
+    metrics: list[dict] | None = None,
+    plant_rng: dict | None = None,
+    identification: dict | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temp file + fsync + rename). Returns the path."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "controller_type": cfg.controller.type,
+        "robot": controller.robot.name,
+        "batch_size": int(controller.batch_size),
+        "config": config_to_dict(cfg),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in controller.state_dict().items()},
+        "pass_index": int(pass_index),
+        "passes": int(passes),
+        "metrics": list(metrics or []),
+        "plant_rng": plant_rng,
+    }
+    if identification is not None:
+        payload["identification"] = identification
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Load and check a checkpoint with ``weights_only=True``.
+
+    Raises:
+        CheckpointError: missing, truncated or corrupt file, not a torch_nnosc checkpoint, fields
+            of the wrong type, or non-finite tensors.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint not found: {path} is a folder")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's message explains how to load the file anyway (executing whatever it holds): never pass it on
+        raise CheckpointError(
+            f"{path}: truncated or corrupt checkpoint, or one that holds Python objects other than plain data "
+            "(refused: a checkpoint is loaded with weights_only=True, nothing in it is executed)"
+        ) from None
+    except Exception as exc:  # torch raises several types for damaged archives
+        detail = _plain_text(str(exc).splitlines()[0].split(". ")[0] if str(exc) else "no detail")
+        raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({type(exc).__name__}: {detail})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a torch_nnosc checkpoint")
+    for key, tp in _REQUIRED.items():
+        if key not in ckpt:
+            raise CheckpointError(f"{path}: checkpoint misses {key!r}")
+        if not isinstance(ckpt[key], tp) or (tp is int and isinstance(ckpt[key], bool)):
+            raise CheckpointError(f"{path}: {key!r} must be {tp.__name__}, found {type(ckpt[key]).__name__}")
+    if ckpt["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format version {ckpt['format_version']}, "
+            f"this torch_nnosc reads version {FORMAT_VERSION}"
+        )
+    for key, value in ckpt["state_dict"].items():
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(f"{path}: state {key!r} is not a tensor")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise CheckpointError(f"{path}: state {key!r} holds NaN or Inf")
+    if ckpt["batch_size"] < 1 or ckpt["pass_index"] < 0:
+        raise CheckpointError(f"{path}: invalid batch_size {ckpt['batch_size']} or pass_index {ckpt['pass_index']}")
+    for key, tp in _OPTIONAL.items():
+        value = ckpt.get(key)
+        if value is not None and (not isinstance(value, tp) or (tp is int and isinstance(value, bool))):
+            raise CheckpointError(f"{path}: {key!r} must be {tp.__name__}, found {type(value).__name__}")
+    if not all(isinstance(m, dict) for m in ckpt.get("metrics") or []):
+        raise CheckpointError(f"{path}: 'metrics' must be a list of per-pass dicts")
+    return ckpt
+
+
+def _plain_text(text: str, limit: int = 200) -> str:
+    """A foreign message cut to one line of printable text (no terminal escape sequences)."""
+    text = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", text)
+    text = "".join(c if c.isprintable() else " " for c in text).strip()
+    return text[:limit] or "no detail"
+
+
+def load_weights_(
+    controller: TaskSpaceController, ckpt: dict, source: str = "checkpoint", run_state: bool = True
+) -> None:
+    """Copy a checkpoint's weights (and, with ``run_state``, its observer/filter state) into ``controller``.
+
+    The checkpoint must fit the controller exactly (same buffers, same shapes) or a
+    :class:`CheckpointError` names the first mismatch. Gains, bounds and model parameters are not
+    copied: they come from the controller's configuration (the saved one, or one with overrides).
+    """
+    expected = controller.state_dict()
+    saved = ckpt["state_dict"]
+    missing = sorted(set(expected) - set(saved))
+    unexpected = sorted(set(saved) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{source}: state does not match the controller: missing {missing[:4]}, unexpected {unexpected[:4]}"
+        )
+    for key, value in expected.items():
+        if (
+            tuple(saved[key].shape) != tuple(value.shape)
+            or saved[key].dtype.is_floating_point != value.dtype.is_floating_point
+        ):
+            raise CheckpointError(
+                f"{source}: {key} has shape {tuple(saved[key].shape)} in the checkpoint, "
+                f"the controller expects {tuple(value.shape)} (another network size, robot or batch?)"
+            )
+    keys = _WEIGHT_KEYS + (_RUN_STATE_KEYS if run_state else ())
+    state = {k: saved[k] for k in expected if k.startswith(keys)}
+    controller.load_state_dict({**expected, **state}, strict=True)
+
+
+def load_controller(
+    path: str | os.PathLike,
+    *,
+    adapt: bool | None = True,
+    compile: bool | None = None,
+    expected_type: ControllerType | None = None,
+    overrides: list[str] | None = None,
+    continue_run: bool = False,
+) -> tuple[TaskSpaceController, dict, ExperimentConfig]:
+    """Rebuild the controller saved in ``path`` with its learned weights.
+
+    Args:
+        adapt: keep adapting the weights online (default) or freeze them; ``None`` keeps the saved setting.
+        compile: override the saved ``controller.compile`` setting.
+        expected_type: refuse a checkpoint of another controller type.
+        overrides: ``KEY=VALUE`` overrides of the saved config (as ``--set``); they apply to the
+            controller's gains too, since only weights and state come from the checkpoint.
+        continue_run: keep the saved observer/filter state (resume that run) instead of starting
+            a new run at rest (the default).
+
+    Returns:
+        ``(controller, checkpoint_dict, config)``.
+
+    Raises:
+        CheckpointError: what :func:`load_checkpoint` refuses, a saved config that does not validate,
+            ``controller_type`` or ``robot`` fields that contradict it, state that does not fit it.
+        ConfigError: a bad override, or one that changes the controller type or the robot.
+    """
+    ckpt = load_checkpoint(path)
+    if expected_type is not None and ckpt["controller_type"] != expected_type:
+        raise CheckpointError(
+            f"{path}: checkpoint holds a {ckpt['controller_type']!r} controller, expected {expected_type!r}"
+        )
+    source = f"{path} (saved config)"
+    try:
+        saved = config_from_dict(copy.deepcopy(ckpt["config"]), source)
+    except ConfigError as exc:
+        raise CheckpointError(f"{path}: incompatible saved config: {exc}") from None
+    # the fields that say what the file holds must agree with the config it was saved with
+    if ckpt["controller_type"] != saved.controller.type:
+        raise CheckpointError(
+            f"{path}: controller_type {_plain_text(ckpt['controller_type'], 40)!r} contradicts its saved config "
+            f"(controller.type {saved.controller.type!r})"
+        )
+    cfg = (
+        config_from_dict(apply_overrides(copy.deepcopy(ckpt["config"]), overrides, source), source)
+        if overrides
+        else saved
+    )
+    if compile is not None:
+        cfg.controller.compile = bool(compile)
+    if adapt is not None and cfg.controller.type != "lagrangian":
+        cfg.controller.adapt = bool(adapt)
+    for key, now, before in (
+        ("controller.type", cfg.controller.type, saved.controller.type),
+        ("robot.model", cfg.robot.model, saved.robot.model),
+    ):
+        if now != before:  # an override: the weights fit only what they were learned for
+            raise ConfigError(f"{source}: {key}: {path} holds weights for {before!r}, they cannot be loaded as {now!r}")
+    controller = build_controller(cfg, batch_size=int(ckpt["batch_size"]))
+    if ckpt.get("robot") is not None and ckpt["robot"] != controller.robot.name:
+        raise CheckpointError(
+            f"{path}: robot {_plain_text(ckpt['robot'], 40)!r} contradicts its saved config "
+            f"(robot.model {cfg.robot.model!r} is {controller.robot.name!r})"
+        )
+    load_weights_(controller, ckpt, str(path), run_state=continue_run)
+    if not continue_run:
+        controller.reset()
+    return controller, ckpt, cfg

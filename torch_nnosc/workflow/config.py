@@ -1,0 +1,878 @@
+"""Typed, strict experiment configuration: YAML files validated into dataclasses.
+
+Every key is declared below with its type and default; the defaults are the PUMA 560 observer
+controller's experiment (``configs/puma560/nn_observer.yaml`` lists them all). Loading refuses an
+unknown key, a value of the wrong type, a non-finite number (``.inf``, ``.nan``), a non-positive
+gain, a duplicate key and YAML aliases with a :class:`ConfigError` that names the dotted key and
+the file, refuses sizes no run could hold (a run that would need more than this machine's memory,
+:func:`run_memory_bytes`; more than 10,000 physics steps per control period) before anything is
+allocated, and checks the forward-Euler stability products (:func:`torch_nnosc.control.specs.stability_products`).
+Numbers are read as YAML 1.2 reads them: ``1e-5`` is a float (YAML 1.1 would read text).
+
+The ``controller`` section is a tagged union: its ``type`` (``nn_observer``, ``nn_filtered``,
+``lagrangian``) decides which keys it holds, and a key of another controller is an error that
+says whose it is.
+
+Gains may differ per robot of a batch (``run.batch_size``): ``{per_robot: [v1, v2, ...]}`` gives
+one value (or one six-vector) per robot, ``{value: v, spread: s, seed: k}`` draws each robot's
+value log-uniformly in ``[v / (1 + s), v (1 + s)]``.
+
+Overrides use dotted keys with YAML values: ``--set warmup.passes=3 --set controller.lambda_1=25``.
+Presets live in ``configs/<robot>/<controller>.yaml`` (installed with the package).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import torch
+import yaml
+
+from torch_nnosc._checks import check_memory, gain_tensor
+from torch_nnosc.choices import (
+    BoundMode,
+    ControllerType,
+    DType,
+    EmbeddedRobot,
+    InitMode,
+    Plane,
+    StabilityPolicy,
+    TrajectoryShape,
+    options,
+)
+from torch_nnosc.control.specs import (
+    MAX_HIDDEN,
+    FilteredGains,
+    FilterSpec,
+    LagrangianGains,
+    NetworkGains,
+    NetworkSpec,
+    NullSpaceGains,
+    ObserverGains,
+    check_stability,
+    stability_products,
+)
+from torch_nnosc.errors import ConfigError, StabilityError
+
+__all__ = [
+    "PerRobot",
+    "RobotConfig",
+    "NullSpaceConfig",
+    "ObserverControllerConfig",
+    "FilteredControllerConfig",
+    "LagrangianControllerConfig",
+    "TermConfig",
+    "NetworksConfig",
+    "PlantConfig",
+    "TrajectoryConfig",
+    "WarmupConfig",
+    "LoggingConfig",
+    "IdentifyConfig",
+    "RunConfig",
+    "ExperimentConfig",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "apply_overrides",
+    "preset_path",
+    "PRESETS",
+    "read_yaml",
+    "resolve_gain",
+    "run_memory_bytes",
+]
+
+PRESETS: tuple[str, ...] = options(ControllerType)
+ROBOTS: tuple[str, ...] = options(EmbeddedRobot)
+ORI_TENTH = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
+_MAX_TEXT = 120  # characters of a value quoted in an error message
+
+
+def _short(value: Any, quote: bool = True) -> str:
+    """``repr(value)`` (``str`` with ``quote=False``) cut to a bounded length for error messages."""
+    text = repr(value) if quote else str(value)
+    return text if len(text) <= _MAX_TEXT else text[:_MAX_TEXT] + f"... ({len(text)} characters)"
+
+
+@dataclass
+class PerRobot:
+    """A gain with one value per robot: ``per_robot`` (B values), or ``value`` spread log-uniformly
+    by the factor ``1 + spread`` with the generator ``seed``."""
+
+    per_robot: list[float | list[float]] | None = None
+    value: float | list[float] | None = None
+    spread: float | None = None
+    seed: int = 0
+
+
+Gain = float | list[float] | PerRobot  # one value, six (task axes) or n (joints), or per robot
+
+
+@dataclass
+class RobotConfig:
+    """The arm: an embedded robot (``puma560``, ``ur5e``, ``panda``) or a path to an MJCF/URDF
+    file, and its end-effector site (default ``ee``, else ``attachment_site``)."""
+
+    model: str = "puma560"
+    ee_site: str | None = None
+
+
+@dataclass
+class NullSpaceConfig:
+    """Posture term of a redundant arm (n > 6), unused for n = 6: ``τ₀ = Kp (q_home − q) − Kv q̇_f``."""
+
+    Kp: Gain = 20.0  # [N m/rad]
+    Kv: Gain = 4.0  # [N m s/rad]
+    filter_cutoff_hz: Gain = 20.0
+    filter_order: int = 2
+
+
+@dataclass
+class ObserverControllerConfig:
+    """NN controller with velocity observer (eqs. 17-32, 71-78, 112-117)."""
+
+    type: Literal["nn_observer"] = "nn_observer"
+    lambda_1: Gain = field(default_factory=lambda: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0])
+    lambda_2: Gain = 60.0
+    l_D: Gain = 300.0
+    xdot_max: Gain = field(default_factory=lambda: [1.0, 1.0, 1.0, 3.0, 3.0, 3.0])
+    min_singular_value: float = 1.0e-3
+    adapt: bool = True
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+@dataclass
+class FilteredControllerConfig:
+    """NN controller with filtered backward-difference velocity (eqs. 118-131)."""
+
+    type: Literal["nn_filtered"] = "nn_filtered"
+    lam: Gain = field(default_factory=lambda: [30.0, 30.0, 30.0, 10.0, 10.0, 10.0])
+    filter_cutoff_hz: Gain = 100.0
+    filter_order: int = 1
+    min_singular_value: float = 1.0e-3
+    adapt: bool = True
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+@dataclass
+class LagrangianControllerConfig:
+    """Model-based operational-space inverse dynamics (section 8, Khatib 1987)."""
+
+    type: Literal["lagrangian"] = "lagrangian"
+    Kp: Gain = field(default_factory=lambda: [900.0, 900.0, 900.0, 100.0, 100.0, 100.0])
+    Kv: Gain = field(default_factory=lambda: [60.0, 60.0, 60.0, 20.0, 20.0, 20.0])
+    filter_cutoff_hz: Gain = 20.0
+    filter_order: int = 2
+    min_singular_value: float = 1.0e-3
+    compile: bool = True
+    null_space: NullSpaceConfig = field(default_factory=NullSpaceConfig)
+
+
+ControllerConfig = ObserverControllerConfig | FilteredControllerConfig | LagrangianControllerConfig
+_CONTROLLERS: dict[str, type] = {
+    "nn_observer": ObserverControllerConfig,
+    "nn_filtered": FilteredControllerConfig,
+    "lagrangian": LagrangianControllerConfig,
+}
+
+
+@dataclass
+class TermConfig:
+    """Adaptation of one network (eqs. 71-78): gains F, G, bounds of eq. (61), optional scalings."""
+
+    F: Gain = 100.0
+    G: Gain = 1.0
+    W_bound: Gain = 1.0e4
+    V_bound: Gain = 1.0e3
+    F_rows: list[float] | None = None
+    F_cols: list[float] | None = None
+    kappa: Gain | None = None  # None: the shared networks.kappa
+
+
+@dataclass
+class NetworksConfig:
+    """The four networks of eq. (17) and their shared settings."""
+
+    hidden: int = 10
+    slope: float = 1.0
+    init: InitMode = "zero"
+    init_scale: float = 0.1
+    seed: int = 0
+    task_velocity_scale: float = 0.25
+    joint_velocity_scale: float = 0.5
+    kappa: Gain = 1.0e-3
+    bound_mode: BoundMode = "stop"
+    M: TermConfig = field(
+        default_factory=lambda: TermConfig(F=100.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH), kappa=0.02)
+    )
+    B: TermConfig = field(
+        default_factory=lambda: TermConfig(F=20.0, F_rows=list(ORI_TENTH), F_cols=list(ORI_TENTH), kappa=0.02)
+    )
+    g: TermConfig = field(default_factory=lambda: TermConfig(F=8000.0, F_rows=list(ORI_TENTH)))
+    tau: TermConfig = field(default_factory=lambda: TermConfig(F=8000.0, F_rows=list(ORI_TENTH)))
+
+
+@dataclass
+class PlantConfig:
+    """The simulated arm (:class:`torch_nnosc.sim.plant.Plant`)."""
+
+    control_period: float = 1.0e-3
+    timestep: float | None = None  # physics step [s]; None: the model's
+    friction: bool = True
+    friction_smoothing: float = 0.01
+    quantize: bool = True
+    noise_std: float = 0.0
+    payload_mass: float = 0.0
+    payload_at: float = 0.0
+    seed: int = 0
+    threads: int | None = None  # MuJoCo batch threads (None: 1 below 64 robots, else all CPUs)
+
+
+@dataclass
+class TrajectoryConfig:
+    """The desired path (:mod:`torch_nnosc.control.trajectory`); it starts at the home pose + center_offset."""
+
+    shape: TrajectoryShape = "circle"
+    size: float = 0.075
+    period: float = 2.0
+    plane: Plane = "xy"
+    ramp: float = 1.0
+    center_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    displacement: list[float] = field(default_factory=lambda: [0.1, 0.0, 0.0])
+    check_dt: float = 0.01
+
+
+@dataclass
+class WarmupConfig:
+    """Number of warm-up passes, and the length of each pass and of the measured run."""
+
+    passes: int = 5
+    seconds: float = 60.0
+
+
+@dataclass
+class LoggingConfig:
+    """TensorBoard on/off, the logging stride [control steps], the model-comparison stride
+    (0: off) and the progress bars."""
+
+    tensorboard: bool = True
+    stride: int = 10
+    model_stride: int = 500
+    progress: bool = True
+
+
+@dataclass
+class RunConfig:
+    """Where and how to compute: torch device and dtype of the controller, the number of robots
+    simulated together, the divergence bound [m] that stops a robot, what to do with forward-Euler
+    products >= 1, and the torch CPU threads (1 is fastest for small batches)."""
+
+    device: str = "cpu"
+    dtype: DType = "float64"
+    batch_size: int = 1
+    divergence_bound_m: float = 0.1
+    stability_policy: StabilityPolicy = "raise"
+    threads: int = 1
+
+
+@dataclass
+class IdentifyConfig:
+    """``nnosc identify``: logged runs (adaptation on) on ``paths`` of ``seconds`` each, then a ridge
+    least-squares refit of the ĝx and τ̂x output layers on new hidden features (see
+    :mod:`torch_nnosc.workflow.identify`): a causal low-pass of ``cutoff_hz`` on both sides of the
+    regression, the first ``drop_seconds`` of each run dropped, every ``decimate``-th row kept,
+    ``ridge`` on unit-RMS columns, rows forcing τ̂x(q, 0) = 0 weighted by ``constraint_weight``;
+    V_g ~ N(0, ``g_init_scale``²), V_τ one sigmoid of each q̂̇_j of gain ``sign_gain`` (the rest
+    ~ N(0, ``tau_init_scale``²)), drawn with ``seed``."""
+
+    paths: list[TrajectoryShape] = field(default_factory=lambda: ["circle", "figure_eight", "sweep"])
+    seconds: float = 60.0
+    cutoff_hz: float = 10.0
+    drop_seconds: float = 2.0
+    decimate: int = 10
+    ridge: float = 1.0e-2
+    constraint_weight: float = 1.0
+    g_init_scale: float = 1.0
+    tau_init_scale: float = 0.5
+    sign_gain: float = 80.0
+    seed: int = 0
+
+
+@dataclass
+class ExperimentConfig:
+    """One experiment: a robot, a controller with its networks, the plant, the trajectory and the warm-up."""
+
+    name: str = "nn_observer"
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    controller: ControllerConfig = field(default_factory=ObserverControllerConfig)
+    networks: NetworksConfig = field(default_factory=NetworksConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    warmup: WarmupConfig = field(default_factory=WarmupConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+
+    def validate(self, source: str = "<config>") -> ExperimentConfig:
+        _validate(self, source)
+        return self
+
+    # --- the specs the controllers take ------------------------------------------------------
+    def network_spec(self) -> NetworkSpec:
+        n = self.networks
+        gains = {}
+        for term in ("M", "B", "g", "tau"):
+            tc: TermConfig = getattr(n, term)
+            B = self.run.batch_size
+            gains[term] = NetworkGains(
+                F=resolve_gain(tc.F, B, f"networks.{term}.F"),
+                G=resolve_gain(tc.G, B, f"networks.{term}.G"),
+                kappa=resolve_gain(n.kappa if tc.kappa is None else tc.kappa, B, f"networks.{term}.kappa"),
+                W_bound=resolve_gain(tc.W_bound, B, f"networks.{term}.W_bound"),
+                V_bound=resolve_gain(tc.V_bound, B, f"networks.{term}.V_bound"),
+                F_rows=tc.F_rows,
+                F_cols=tc.F_cols,
+            )
+        return NetworkSpec(
+            hidden=n.hidden,
+            slope=n.slope,
+            init=n.init,
+            init_scale=n.init_scale,
+            seed=n.seed,
+            task_velocity_scale=n.task_velocity_scale,
+            joint_velocity_scale=n.joint_velocity_scale,
+            bound_mode=n.bound_mode,
+            gains=gains,
+        )
+
+    def observer_gains(self) -> ObserverGains:
+        c, B = self.controller, self.run.batch_size
+        assert isinstance(c, ObserverControllerConfig)
+        return ObserverGains(
+            **{
+                k: resolve_gain(getattr(c, k), B, f"controller.{k}", 6)
+                for k in ("lambda_1", "lambda_2", "l_D", "xdot_max")
+            }
+        )
+
+    def filter_spec(self) -> FilterSpec:
+        c = self.controller
+        assert not isinstance(c, ObserverControllerConfig)
+        return FilterSpec(
+            cutoff_hz=resolve_gain(c.filter_cutoff_hz, self.run.batch_size, "controller.filter_cutoff_hz"),
+            order=c.filter_order,
+        )
+
+    def null_space_gains(self) -> NullSpaceGains:
+        ns, B = self.controller.null_space, self.run.batch_size
+        return NullSpaceGains(
+            Kp=resolve_gain(ns.Kp, B, "controller.null_space.Kp"),
+            Kv=resolve_gain(ns.Kv, B, "controller.null_space.Kv"),
+            filter=FilterSpec(
+                resolve_gain(ns.filter_cutoff_hz, B, "controller.null_space.filter_cutoff_hz"), ns.filter_order
+            ),
+        )
+
+    def filtered_gains(self) -> FilteredGains:
+        c = self.controller
+        assert isinstance(c, FilteredControllerConfig)
+        return FilteredGains(lam=resolve_gain(c.lam, self.run.batch_size, "controller.lam", 6))
+
+    def lagrangian_gains(self) -> LagrangianGains:
+        c = self.controller
+        assert isinstance(c, LagrangianControllerConfig)
+        B = self.run.batch_size
+        return LagrangianGains(
+            Kp=resolve_gain(c.Kp, B, "controller.Kp", 6), Kv=resolve_gain(c.Kv, B, "controller.Kv", 6)
+        )
+
+
+def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
+    """A config gain as what the specs take: the number or list as is, a :class:`PerRobot` as a
+    ``(B,)`` / ``(B, width)`` tensor."""
+    if not isinstance(value, PerRobot):
+        return value
+    if value.per_robot is not None:
+        if value.value is not None or value.spread is not None:
+            raise ConfigError(f"{name}: give per_robot, or value with spread, not both")
+        if len(value.per_robot) != batch:
+            raise ConfigError(f"{name}: per_robot has {len(value.per_robot)} values, run.batch_size is {batch}")
+        rows = [v if isinstance(v, list) else [v] * width for v in value.per_robot]
+        try:
+            return (
+                gain_tensor(rows, name, batch, width).squeeze(-1)
+                if width == 1
+                else gain_tensor(rows, name, batch, width)
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
+    if value.value is None or value.spread is None:
+        raise ConfigError(f"{name}: a per-robot gain needs per_robot, or value and spread")
+    if not value.spread >= 0:
+        raise ConfigError(f"{name}.spread: must be >= 0, got {value.spread!r}")
+    if isinstance(value.seed, bool) or not isinstance(value.seed, int) or value.seed < 0:
+        raise ConfigError(f"{name}.seed: must be a non-negative integer, got {_short(value.seed)}")
+    base = gain_tensor(value.value, name, batch, width)
+    spread = math.log1p(value.spread)
+    gen = torch.Generator().manual_seed(value.seed)
+    factor = torch.exp((2 * torch.rand(batch, 1, generator=gen, dtype=torch.float64) - 1) * spread)
+    out = base * factor
+    return out.squeeze(-1) if width == 1 else out
+
+
+# --- conversion -------------------------------------------------------------------------------
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _text_hint(value: Any) -> str:
+    if isinstance(value, str) and _looks_numeric(value):
+        return " (read as text: write a plain number without quotes; YAML's non-finite .inf and .nan are refused)"
+    return ""
+
+
+def _fail(source: str, key: str, msg: str) -> ConfigError:
+    return ConfigError(f"{source}: {key}: {msg}")
+
+
+def _convert(value: Any, tp, key: str, source: str, default: Any = None):
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if isinstance(value, bool) or value not in allowed:
+            raise _fail(source, key, f"must be one of {', '.join(map(repr, allowed))}, got {_short(value)}")
+        return value
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None:
+            if type(None) in args:
+                return None
+            raise _fail(source, key, "must not be null")
+        kinds = [a for a in args if a is not type(None)]
+        # pick the alternative by the value's kind, so the error says what was expected
+        for arg in kinds:
+            if (
+                (dataclasses.is_dataclass(arg) and isinstance(value, dict))
+                or (typing.get_origin(arg) is list and isinstance(value, list))
+                or (arg in (float, int) and isinstance(value, (int, float)) and not isinstance(value, bool))
+                or (arg is str and isinstance(value, str))
+            ):
+                return _convert(value, arg, key, source, default)
+        names = {float: "a number", int: "an integer", str: "a string"}
+        wanted = " or ".join(names.get(a, "a list" if typing.get_origin(a) is list else "a mapping") for a in kinds)
+        raise _fail(source, key, f"expected {wanted}, got {type(value).__name__} {_short(value)}{_text_hint(value)}")
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise _fail(source, key, f"expected a list, got {type(value).__name__} {_short(value)}")
+        return [_convert(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise _fail(source, key, f"expected a mapping, got {type(value).__name__}")
+        # a partial section keeps the defaults of its parent's field (e.g. networks.M's own F, kappa)
+        return _from_dict(tp, value, source, key + ".", default if isinstance(default, tp) else None)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise _fail(source, key, f"expected true or false, got {_short(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _fail(source, key, f"expected an integer, got {_short(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _fail(source, key, f"expected a number, got {_short(value)}{_text_hint(value)}")
+        if not math.isfinite(value):
+            raise _fail(source, key, f"must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise _fail(source, key, f"expected a string, got {_short(value)}")
+        return value
+    raise TypeError(f"unsupported config type {tp!r}")  # a bug in this module, not in the file
+
+
+def _from_dict(cls, data: dict, source: str, prefix: str = "", default=None):
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key '{prefix}{_short(unknown[0], quote=False)}' "
+            f"(known keys of {prefix.rstrip('.') or 'the top level'}: {', '.join(names)})"
+        )
+    default = cls() if default is None else default
+    kwargs = {}
+    for name in names:
+        if name == "controller" and cls is ExperimentConfig:
+            kwargs[name] = _controller(data.get(name, {}), source, getattr(default, name))
+        elif name in data:
+            kwargs[name] = _convert(data[name], hints[name], prefix + name, source, getattr(default, name))
+        else:
+            kwargs[name] = copy.deepcopy(getattr(default, name))
+    return cls(**kwargs)
+
+
+def _controller(data: Any, source: str, default) -> ControllerConfig:
+    """The tagged union: ``type`` picks the dataclass; another controller's key is named as such."""
+    if not isinstance(data, dict):
+        raise _fail(source, "controller", f"expected a mapping, got {type(data).__name__}")
+    kind = data.get("type", default.type)
+    if kind not in _CONTROLLERS:
+        raise _fail(source, "controller.type", f"must be one of {', '.join(map(repr, PRESETS))}, got {_short(kind)}")
+    cls = _CONTROLLERS[kind]
+    own = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in own:
+            owners = [k for k, c in _CONTROLLERS.items() if key in {f.name for f in dataclasses.fields(c)}]
+            if owners:
+                raise ConfigError(
+                    f"{source}: controller.{key} belongs to the {' and '.join(map(repr, owners))} "
+                    f"controller, not {kind!r} (keys of {kind!r}: {', '.join(sorted(own))})"
+                )
+    return _from_dict(cls, data, source, "controller.", default if isinstance(default, cls) else None)
+
+
+def config_from_dict(data: dict | None, source: str = "<dict>") -> ExperimentConfig:
+    """Validate a plain mapping (e.g. parsed YAML) into an :class:`ExperimentConfig`."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(data).__name__}")
+    return _from_dict(ExperimentConfig, data, source).validate(source)
+
+
+def config_to_dict(cfg) -> dict:
+    """The configuration as plain data (for YAML, checkpoints and TensorBoard hparams)."""
+    return dataclasses.asdict(cfg)
+
+
+def preset_path(name: str, robot: str = "puma560") -> Path:
+    """Path of a bundled preset: ``configs/<robot>/<name>.yaml`` (``name`` a controller type)."""
+    return Path(str(resources.files("torch_nnosc.configs") / robot / f"{name}.yaml"))
+
+
+# --- strict YAML -------------------------------------------------------------------------------
+class _StrictLoader(yaml.SafeLoader):
+    """Safe YAML without aliases (no billion-laughs expansion) and without duplicate keys, reading
+    numbers as YAML 1.2 does: ``1e-5`` and ``1e6`` are floats (YAML 1.1 reads them as text)."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not allowed in a config", event.start_mark
+            )
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {_short(key)}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _yaml_error(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{where}{str(problem)[:_MAX_TEXT]}"
+
+
+def read_yaml(path: Path, what: str = "config file") -> Any:
+    """Parse a YAML file strictly; a syntax error names the file and the line in one line."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({getattr(exc, 'strerror', None) or exc})") from None
+    if not text.strip():
+        raise ConfigError(f"{path}: the {what} is empty")
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({_yaml_error(exc)})") from None
+
+
+def apply_overrides(data: dict, overrides: list[str] | None, source: str = "--set") -> dict:
+    """Apply ``KEY=VALUE`` overrides (dotted keys, YAML values) to a raw mapping, in place."""
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"{source}: expected KEY=VALUE, got {_short(item)}")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"{source}: empty key in {_short(item)}")
+        try:
+            value = yaml.load(text, Loader=_StrictLoader) if text.strip() else None  # noqa: S506
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{source}: {key}: cannot parse value {_short(text)} ({_yaml_error(exc)})") from None
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"{source}: {key}: {part!r} is not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def _preset_file(name: str, robot: str) -> Path | None:
+    """The preset ``name`` (a controller type, or ``robot/type``) of ``robot``; a robot of the
+    user's own (a model path) starts from the PUMA 560's presets."""
+    if "/" in name and name.split("/", 1)[0] in ROBOTS:
+        robot, name = name.split("/", 1)
+    if robot not in ROBOTS:
+        robot = "puma560"
+    if name in PRESETS:
+        path = preset_path(name, robot)
+        return path if path.is_file() else None
+    return None
+
+
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, robot: str | None = None
+) -> ExperimentConfig:
+    """Load a YAML config (a file, or a preset: a controller type, optionally ``robot/type``) with
+    overrides; ``robot`` picks the robot (and, for a preset name, that robot's preset)."""
+    robot_name = robot or "puma560"
+    if path is None:
+        data, source = {}, "<defaults>"
+        if robot is not None and robot in ROBOTS and _preset_file("nn_observer", robot) is not None:
+            data, source = read_yaml(_preset_file("nn_observer", robot)), str(_preset_file("nn_observer", robot))
+    else:
+        p = Path(path)
+        preset = None if p.is_file() else _preset_file(str(path), robot_name)
+        if preset is not None:
+            p = preset
+        elif not p.is_file():
+            raise ConfigError(
+                f"config file not found: {_short(path, quote=False)} (presets: {', '.join(PRESETS)}, "
+                f"for the robots {', '.join(ROBOTS)})"
+            )
+        data, source = read_yaml(p), str(p)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(data).__name__}")
+    data = copy.deepcopy(data)
+    if robot is not None:
+        section = data.setdefault("robot", {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"{source}: robot: expected a mapping")
+        section["model"] = robot
+    data = apply_overrides(data, overrides)
+    if overrides:
+        source = f"{source} with --set {_short(' '.join(overrides), quote=False)}"
+    return config_from_dict(data, source)
+
+
+# --- validation -------------------------------------------------------------------------------
+def _gain_values(value) -> list[float]:
+    if isinstance(value, PerRobot):
+        out = []
+        for v in (value.per_robot or []) + ([value.value] if value.value is not None else []):
+            out.extend(v if isinstance(v, list) else [v])
+        return out
+    return value if isinstance(value, list) else [value]
+
+
+def _positive(source, key, value, allow_zero=False):
+    for v in _gain_values(value):
+        if not (v >= 0 if allow_zero else v > 0):
+            raise _fail(source, key, f"must be {'non-negative' if allow_zero else 'positive'}, got {_short(value)}")
+
+
+def _vec6(source, key, value):
+    values = value.per_robot if isinstance(value, PerRobot) and value.per_robot else [value]
+    for v in values:
+        if isinstance(v, list) and len(v) != 6:
+            raise _fail(source, key, f"needs one value or six [x, y, z, rx, ry, rz], got {len(v)}")
+    _positive(source, key, value)
+
+
+def _at_least(source, key, value, minimum, maximum=None):
+    if value < minimum or (maximum is not None and value > maximum):
+        upper = f" and <= {maximum}" if maximum is not None else ""
+        raise _fail(source, key, f"must be >= {minimum}{upper}, got {value}")
+
+
+_MAX_HIDDEN = MAX_HIDDEN
+_MAX_BATCH = 1 << 20
+_MAX_WEIGHT_BYTES = 8 << 30
+_MAX_SUBSTEPS = 10_000  # physics steps per control period
+# what a run holds in memory, measured on the PUMA 560 (rounded up): per robot the MuJoCo data and the
+# controller's state (~250 KiB), per control step the trajectory's targets (~3 KiB), per robot and step
+# the recorded errors and tool positions, per robot and recorded step the torques and weight norms
+_BYTES_PER_ROBOT = 320 << 10
+_BYTES_PER_STEP = 4 << 10
+_BYTES_PER_ROBOT_STEP = 48
+_BYTES_PER_ROBOT_RECORD = 160
+
+
+def run_memory_bytes(cfg: ExperimentConfig) -> int:
+    """About how many bytes one run of ``cfg`` (a pass or the measured run) needs, weights included."""
+    n, r, lg = cfg.networks, cfg.run, cfg.logging
+    steps = int(cfg.warmup.seconds / cfg.plant.control_period) + 1
+    weights = n.hidden * 8 * (4 * 13 + 2 * 12 + 2 * 36 + 2 * 6 + 12) if cfg.controller.type != "lagrangian" else 0
+    per_robot = _BYTES_PER_ROBOT + 2 * weights + steps * _BYTES_PER_ROBOT_STEP
+    per_robot += (steps // lg.stride + 1) * _BYTES_PER_ROBOT_RECORD
+    return r.batch_size * per_robot + steps * _BYTES_PER_STEP
+
+
+def _validate(cfg: ExperimentConfig, source: str) -> None:
+    c, n, p, t, w, lg, r = cfg.controller, cfg.networks, cfg.plant, cfg.trajectory, cfg.warmup, cfg.logging, cfg.run
+    if not cfg.name or "/" in cfg.name or cfg.name in (".", ".."):
+        raise _fail(source, "name", f"must be a plain folder name, got {_short(cfg.name)}")
+    for key in ("lambda_1", "lambda_2", "l_D", "xdot_max", "lam", "Kp", "Kv"):
+        if hasattr(c, key):
+            _vec6(source, f"controller.{key}", getattr(c, key))
+    if hasattr(c, "filter_cutoff_hz"):
+        _positive(source, "controller.filter_cutoff_hz", c.filter_cutoff_hz)
+        if max(_gain_values(c.filter_cutoff_hz)) >= 0.5 / p.control_period:
+            raise _fail(
+                source,
+                "controller.filter_cutoff_hz",
+                f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz",
+            )
+        if c.filter_order not in (1, 2, 3):
+            raise _fail(source, "controller.filter_order", f"must be 1, 2 or 3, got {c.filter_order}")
+    ns = c.null_space
+    for key in ("Kp", "Kv"):
+        _positive(source, f"controller.null_space.{key}", getattr(ns, key), allow_zero=True)
+    _positive(source, "controller.null_space.filter_cutoff_hz", ns.filter_cutoff_hz)
+    if ns.filter_order not in (1, 2, 3):
+        raise _fail(source, "controller.null_space.filter_order", f"must be 1, 2 or 3, got {ns.filter_order}")
+    _positive(source, "controller.min_singular_value", c.min_singular_value)
+    _at_least(source, "networks.hidden", n.hidden, 1, _MAX_HIDDEN)
+    _at_least(source, "networks.seed", n.seed, 0)
+    for key in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale", "kappa"):
+        _positive(source, f"networks.{key}", getattr(n, key))
+    for term in ("M", "B", "g", "tau"):
+        tc: TermConfig = getattr(n, term)
+        for key in ("F", "G", "W_bound", "V_bound"):
+            _positive(source, f"networks.{term}.{key}", getattr(tc, key))
+        if tc.kappa is not None:
+            _positive(source, f"networks.{term}.kappa", tc.kappa)
+        for key in ("F_rows", "F_cols"):
+            v = getattr(tc, key)
+            if v is not None:
+                if len(v) != 6:
+                    raise _fail(source, f"networks.{term}.{key}", f"needs six values, got {len(v)}")
+                _positive(source, f"networks.{term}.{key}", v)
+        if tc.F_cols is not None and term in ("g", "tau"):
+            raise _fail(source, f"networks.{term}.F_cols", "applies to the matrix networks M and B only")
+    _positive(source, "plant.control_period", p.control_period)
+    if p.timestep is not None:
+        _positive(source, "plant.timestep", p.timestep)
+        if p.control_period / p.timestep > _MAX_SUBSTEPS:
+            raise _fail(
+                source,
+                "plant.timestep",
+                f"{p.timestep:g} s is {p.control_period / p.timestep:.3g} physics steps per control period "
+                f"(plant.control_period {p.control_period:g} s); at most {_MAX_SUBSTEPS}",
+            )
+    for key in ("friction_smoothing", "noise_std", "payload_mass", "payload_at"):
+        _positive(source, f"plant.{key}", getattr(p, key), allow_zero=True)
+    _at_least(source, "plant.seed", p.seed, 0)
+    if p.threads is not None:
+        _at_least(source, "plant.threads", p.threads, 0, 1024)
+    for key in ("size", "period", "check_dt"):
+        _positive(source, f"trajectory.{key}", getattr(t, key))
+    _positive(source, "trajectory.ramp", t.ramp, allow_zero=True)
+    for key in ("center_offset", "displacement"):
+        if len(getattr(t, key)) != 3:
+            raise _fail(source, f"trajectory.{key}", "needs three values [x, y, z] in metres")
+    _at_least(source, "warmup.passes", w.passes, 0, 100_000)
+    _positive(source, "warmup.seconds", w.seconds)
+    if w.seconds < 10 * p.control_period:
+        raise _fail(
+            source,
+            "warmup.seconds",
+            f"{w.seconds:g} s is too short to measure: at least ten control periods ({10 * p.control_period:g} s)",
+        )
+    if w.seconds > 1e6:
+        raise _fail(source, "warmup.seconds", f"must be <= 1e6 s, got {w.seconds:g}")
+    ident = cfg.identify
+    if not ident.paths or len(set(ident.paths)) != len(ident.paths):
+        raise _fail(source, "identify.paths", f"needs one or more distinct trajectory shapes, got {ident.paths}")
+    for key in ("seconds", "cutoff_hz", "g_init_scale", "tau_init_scale", "sign_gain"):
+        _positive(source, f"identify.{key}", getattr(ident, key))
+    for key in ("drop_seconds", "ridge", "constraint_weight"):
+        _positive(source, f"identify.{key}", getattr(ident, key), allow_zero=True)
+    if ident.seconds > 1e5:
+        raise _fail(source, "identify.seconds", f"must be <= 1e5 s per logged run, got {ident.seconds:g}")
+    if ident.drop_seconds >= ident.seconds:
+        raise _fail(source, "identify.drop_seconds", f"{ident.drop_seconds:g} s leaves nothing of {ident.seconds:g} s")
+    if ident.cutoff_hz >= 0.5 / p.control_period:
+        raise _fail(source, "identify.cutoff_hz", f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz")
+    _at_least(source, "identify.decimate", ident.decimate, 1, 10_000)
+    _at_least(source, "identify.seed", ident.seed, 0)
+    _at_least(source, "logging.stride", lg.stride, 1)
+    _at_least(source, "logging.model_stride", lg.model_stride, 0)
+    _at_least(source, "run.batch_size", r.batch_size, 1, _MAX_BATCH)
+    _at_least(source, "run.threads", r.threads, 1, 1024)
+    _positive(source, "run.divergence_bound_m", r.divergence_bound_m)
+    _check_device(source, r.device)
+    weight_bytes = r.batch_size * n.hidden * 8 * (4 * 13 + 2 * 12 + 2 * 36 + 2 * 6 + 12)  # ~W and V of all four
+    if weight_bytes > _MAX_WEIGHT_BYTES:
+        raise _fail(
+            source,
+            "networks.hidden",
+            f"{n.hidden} hidden nodes for {r.batch_size} robots need about {weight_bytes / 2**30:.0f} GiB of weights",
+        )
+    try:
+        check_memory(
+            run_memory_bytes(cfg),
+            f"a run of {r.batch_size} robots with {n.hidden} hidden nodes over {w.seconds:g} s at "
+            f"{p.control_period:g} s per step",
+        )
+    except ConfigError as exc:
+        raise _fail(source, "run.batch_size, networks.hidden, warmup.seconds", str(exc)) from None
+    try:
+        products = stability_products(
+            p.control_period,
+            cfg.network_spec() if c.type != "lagrangian" else None,
+            cfg.observer_gains() if c.type == "nn_observer" else None,
+            r.batch_size,
+        )
+        check_stability(products, r.stability_policy)
+    except StabilityError as exc:
+        raise StabilityError(f"{source}: {exc}") from None
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _check_device(source: str, device: str) -> None:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise _fail(source, "run.device", f"not a torch device: {_short(device)}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise _fail(source, "run.device", f"{device!r}: no CUDA device is available here")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise _fail(source, "run.device", f"{device!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    if dev.type not in ("cpu", "cuda"):
+        raise _fail(source, "run.device", f"{device!r}: torch_nnosc runs on 'cpu' or 'cuda'")

@@ -1,0 +1,834 @@
+"""Gain search with Optuna: B candidate gain sets simulated as one batch of B robots.
+
+The search space is a small typed table per controller type (:data:`SEARCH_SPACES`): each
+:class:`SearchParam` names one config key (a whole gain, or the translation or rotation half of a
+six-vector gain), its range and whether it is sampled log-uniformly. Optuna's sampler (TPE, with a
+constant liar for the trials of a batch that are still running) proposes the values; this module
+writes no search algorithm.
+
+One batch: ``study.ask()`` B candidates; a candidate whose forward-Euler products
+(:func:`torch_nnosc.control.specs.stability_products`, checked as a config is on load) reach 1, or that
+the config would refuse otherwise, is told to Optuna as *pruned* and never simulated, and another
+is asked in its place. The B admitted candidates become ONE config with ``run.batch_size = B``
+and every tuned gain as ``{per_robot: [...]}``; :func:`evaluate_batch` runs the warm-up passes
+and the measured run of that one batch (each robot its own gains and weights; a robot that
+diverges is held, the others go on) and each candidate gets its own robot's result.
+
+Objective (minimised, in mm; :class:`Objective`): the robot's max ‖e_pos‖ over the measured run,
+plus a chatter penalty for the largest torque step beyond ``step_free`` of a joint's torque limit
+and a saturation penalty; a robot that diverged in any pass is a *failed* trial.
+
+Persistence: the study lives in Optuna storage (an SQLite file by default, any SQLAlchemy URL, or
+an Optuna journal file), so rerunning the command resumes it and two processes on one storage
+share it. The outputs (``best.yaml``, ``best.json``, ``trials.csv``, ``history.png``,
+``importances.png``) are rewritten atomically after every batch.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import io
+import json
+import logging
+import math
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from torch_nnosc._io import atomic_write, atomic_write_json, atomic_write_text, ensure_dir, ensure_file_target
+from torch_nnosc.control.specs import stability_products
+from torch_nnosc.errors import ConfigError, NNOSCError, TuneError
+from torch_nnosc.workflow.config import PerRobot, config_to_dict
+from torch_nnosc.workflow.experiment import Experiment
+
+__all__ = [
+    "SearchParam",
+    "SEARCH_SPACES",
+    "search_space",
+    "parse_range",
+    "Objective",
+    "RobotResult",
+    "TuneSettings",
+    "TuneResult",
+    "with_gains",
+    "candidate_problem",
+    "evaluate_batch",
+    "open_storage",
+    "tune",
+    "best_config",
+    "write_outputs",
+    "OUTPUT_FILES",
+]
+
+log = logging.getLogger(__name__)
+
+Part = Literal["all", "translation", "rotation"]
+_PARTS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
+OUTPUT_FILES = ("best.yaml", "best.json", "trials.csv", "history.png", "importances.png")
+
+
+@dataclass(frozen=True)
+class SearchParam:
+    """One searched gain: Optuna parameter ``name``, config ``key`` (dotted), range ``[low, high]``,
+    log-uniform or uniform, and which task axes of a six-vector gain it sets (``part``)."""
+
+    name: str
+    key: str
+    low: float
+    high: float
+    log: bool = True
+    part: Part = "all"
+    unit: str = ""
+
+    def __post_init__(self):
+        for bound in ("low", "high"):
+            value = getattr(self, bound)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise TuneError(f"search parameter {self.name}: {bound} must be a finite number, got {value!r}")
+        if self.low <= 0:
+            raise TuneError(f"search parameter {self.name}: low must be > 0 (gains are positive), got {self.low:g}")
+        if not self.low < self.high:
+            raise TuneError(
+                f"search parameter {self.name}: empty range [{self.low:g}, {self.high:g}] (low must be < high; "
+                "to fix a gain, leave it out of --params and set it with --set)"
+            )
+        if self.part not in _PARTS:
+            raise TuneError(f"search parameter {self.name}: part must be one of {', '.join(_PARTS)}, got {self.part!r}")
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+P = SearchParam
+_NETS_OBSERVER = (
+    P("F_M", "networks.M.F", 1.0, 3000.0, unit="learning rate of M̂x"),
+    P("F_B", "networks.B.F", 0.2, 1000.0, unit="learning rate of B̂x"),
+    P("F_g", "networks.g.F", 100.0, 1.0e5, unit="learning rate of ĝx"),
+    P("F_tau", "networks.tau.F", 100.0, 1.0e5, unit="learning rate of τ̂x"),
+    P("kappa_M", "networks.M.kappa", 1.0e-3, 1.0, unit="leakage of M̂x"),
+    P("kappa_B", "networks.B.kappa", 1.0e-3, 1.0, unit="leakage of B̂x"),
+    P("kappa_g", "networks.g.kappa", 1.0e-4, 0.1, unit="leakage of ĝx"),
+    P("kappa_tau", "networks.tau.kappa", 1.0e-4, 0.1, unit="leakage of τ̂x"),
+)
+_NETS_FILTERED = (
+    P("F_M", "networks.M.F", 0.5, 1000.0, unit="learning rate of M̂x"),
+    P("F_B", "networks.B.F", 0.2, 1000.0, unit="learning rate of B̂x"),
+    P("F_g", "networks.g.F", 100.0, 1.0e5, unit="learning rate of ĝx"),
+    P("F_tau", "networks.tau.F", 100.0, 1.0e5, unit="learning rate of τ̂x"),
+    P("kappa_M", "networks.M.kappa", 1.0e-2, 10.0, unit="e-modification leakage of M̂x"),
+    P("kappa_B", "networks.B.kappa", 1.0e-2, 10.0, unit="e-modification leakage of B̂x"),
+    P("kappa_g", "networks.g.kappa", 1.0e-3, 1.0, unit="e-modification leakage of ĝx"),
+    P("kappa_tau", "networks.tau.kappa", 1.0e-3, 1.0, unit="e-modification leakage of τ̂x"),
+)
+#: The default search space of each controller type (``nnosc tune --params`` picks a subset,
+#: ``--range NAME=LOW:HIGH`` changes a range).
+SEARCH_SPACES: dict[str, tuple[SearchParam, ...]] = {
+    "nn_observer": (
+        P("lambda_1_trans", "controller.lambda_1", 5.0, 80.0, part="translation", unit="Λ1 x, y, z [1/s]"),
+        P("lambda_1_rot", "controller.lambda_1", 2.0, 40.0, part="rotation", unit="Λ1 rx, ry, rz [1/s]"),
+        P("lambda_2", "controller.lambda_2", 10.0, 300.0, unit="Λ2 [1/s]"),
+        P("l_D", "controller.l_D", 50.0, 900.0, unit="observer gain lD [1/s]"),
+        *_NETS_OBSERVER,
+    ),
+    "nn_filtered": (
+        P("lam_trans", "controller.lam", 5.0, 80.0, part="translation", unit="Λ x, y, z [1/s]"),
+        P("lam_rot", "controller.lam", 2.0, 40.0, part="rotation", unit="Λ rx, ry, rz [1/s]"),
+        P("filter_cutoff_hz", "controller.filter_cutoff_hz", 20.0, 400.0, unit="velocity filter cut-off [Hz]"),
+        *_NETS_FILTERED,
+    ),
+    "lagrangian": (
+        P("Kp_trans", "controller.Kp", 100.0, 1.0e4, part="translation", unit="Kp x, y, z [1/s²]"),
+        P("Kp_rot", "controller.Kp", 10.0, 1.0e3, part="rotation", unit="Kp rx, ry, rz [1/s²]"),
+        P("Kv_trans", "controller.Kv", 5.0, 300.0, part="translation", unit="Kv x, y, z [1/s]"),
+        P("Kv_rot", "controller.Kv", 2.0, 100.0, part="rotation", unit="Kv rx, ry, rz [1/s]"),
+        P("filter_cutoff_hz", "controller.filter_cutoff_hz", 5.0, 200.0, unit="velocity filter cut-off [Hz]"),
+    ),
+}
+del P
+
+
+def search_space(
+    controller_type: str,
+    params: Sequence[str] | None = None,
+    ranges: dict[str, tuple[float, float]] | None = None,
+) -> tuple[SearchParam, ...]:
+    """The search space of ``controller_type``: all its parameters, or the named ones (in table
+    order), with ranges replaced by ``ranges``. An unknown name, a name given twice, an empty
+    selection or an empty range is a :class:`TuneError`."""
+    if controller_type not in SEARCH_SPACES:
+        raise TuneError(f"no search space for controller type {controller_type!r} (known: {', '.join(SEARCH_SPACES)})")
+    table = SEARCH_SPACES[controller_type]
+    known = [p.name for p in table]
+    ranges = dict(ranges or {})
+    for name in [*(params or []), *ranges]:
+        if name not in known:
+            raise TuneError(f"unknown search parameter {name!r} for {controller_type} (known: {', '.join(known)})")
+    if params is not None:
+        if len(set(params)) != len(params):
+            twice = sorted({n for n in params if list(params).count(n) > 1})
+            raise TuneError(f"search parameter given twice: {', '.join(twice)}")
+        if not params:
+            raise TuneError("the search space is empty: name at least one parameter")
+        table = tuple(p for p in table if p.name in params)
+    out = []
+    for p in table:
+        if p.name in ranges:
+            low, high = ranges[p.name]
+            p = dataclasses.replace(p, low=low, high=high)  # validated again in __post_init__
+        out.append(p)
+    return tuple(out)
+
+
+def parse_range(text: str) -> tuple[str, tuple[float, float]]:
+    """``"NAME=LOW:HIGH"`` as ``(name, (low, high))``; a malformed item is a :class:`TuneError`."""
+    name, sep, rest = text.partition("=")
+    low_text, sep2, high_text = rest.partition(":")
+    if not sep or not sep2 or not name.strip():
+        raise TuneError(f"--range: expected NAME=LOW:HIGH, got {text!r}")
+    try:
+        low, high = float(low_text), float(high_text)
+    except ValueError:
+        raise TuneError(f"--range {name.strip()}: LOW and HIGH must be numbers, got {rest!r}") from None
+    return name.strip(), (low, high)
+
+
+# --- candidates as configs --------------------------------------------------------------------
+def _parent(cfg, key: str):
+    obj = cfg
+    parts = key.split(".")
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    if not hasattr(obj, parts[-1]):
+        raise TuneError(f"search parameter key {key!r} is not a key of the {cfg.controller.type} config")
+    return obj, parts[-1]
+
+
+def _base(cfg, key: str):
+    """The base config's value of ``key`` (a network's ``kappa: null`` is the shared ``networks.kappa``)."""
+    obj, leaf = _parent(cfg, key)
+    value = getattr(obj, leaf)
+    if value is None and key.startswith("networks.") and leaf == "kappa":
+        value = cfg.networks.kappa
+    if isinstance(value, PerRobot):
+        raise TuneError(f"{key} is a per-robot gain in the base config: the search starts from one gain set")
+    return value
+
+
+def _keys(space: Sequence[SearchParam]) -> dict[str, list[SearchParam]]:
+    keys: dict[str, list[SearchParam]] = {}
+    for p in space:
+        keys.setdefault(p.key, []).append(p)
+    return keys
+
+
+def _value(base, params: list[SearchParam], values: dict[str, float]):
+    """One robot's value of a config key from the base value and the searched parameters."""
+    if all(p.part == "all" for p in params):
+        return float(values[params[-1].name])
+    vec = [float(v) for v in (base if isinstance(base, list) else [base] * 6)]
+    for p in params:
+        part = _PARTS[p.part]
+        vec[part] = [float(values[p.name])] * (part.stop - part.start)
+    return vec
+
+
+def with_gains(cfg, space: Sequence[SearchParam], values: dict[str, float] | Sequence[dict[str, float]]):
+    """A copy of ``cfg`` with the searched gains set: one candidate (a dict: plain values, the
+    batch size kept) or B candidates (a list: ``{per_robot: [...]}`` and ``run.batch_size = B``).
+    Not validated (see :func:`candidate_problem`)."""
+    out = copy.deepcopy(cfg)
+    batch = isinstance(values, (list, tuple))
+    rows = list(values) if batch else [values]
+    for key, params in _keys(space).items():
+        base = _base(cfg, key)
+        per_robot = [_value(base, params, row) for row in rows]
+        obj, leaf = _parent(out, key)
+        setattr(obj, leaf, PerRobot(per_robot=per_robot) if batch else per_robot[0])
+    if batch:
+        out.run.batch_size = len(rows)
+    return out
+
+
+def candidate_problem(cfg, space: Sequence[SearchParam], values: dict[str, float]) -> str | None:
+    """Why one candidate must not be simulated (forward-Euler products at or above 1, or any other
+    check the config does on load), or ``None`` when it may be."""
+    cand = with_gains(cfg, space, values)
+    cand.run.batch_size = 1
+    cand.run.stability_policy = "raise"
+    try:
+        cand.validate("candidate")
+    except ConfigError as exc:  # StabilityError is one
+        return str(exc).removeprefix("candidate: ")
+    return None
+
+
+def _products(cfg) -> dict[str, float]:
+    c = cfg.controller
+    return stability_products(
+        cfg.plant.control_period,
+        cfg.network_spec() if c.type != "lagrangian" else None,
+        cfg.observer_gains() if c.type == "nn_observer" else None,
+        cfg.run.batch_size,
+    )
+
+
+# --- evaluation -------------------------------------------------------------------------------
+@dataclass
+class RobotResult:
+    """One robot of an evaluated batch: its measured run (or why it failed)."""
+
+    diverged: bool
+    max_pos_mm: float = math.nan
+    saturation_fraction: float = 0.0
+    max_torque_step: float = 0.0  # [N m]
+    torque_step_ratio: float = 0.0  # max over joints of |Δτ_j| / τ_max,j
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Score of a robot's measured run, in mm (lower is better)::
+
+        max ‖e_pos‖ + step_mm · max(0, step_ratio − step_free) + saturation_mm · saturation_fraction
+
+    ``step_ratio`` is the largest commanded torque step between two control periods (after the
+    first trajectory period) relative to that joint's torque limit; well-tuned presets stay at
+    0.03-0.2, torque chatter swings between the limits (ratio up to 2). ``saturation_fraction``
+    is the share of steps with a commanded torque beyond a limit (0 for a good measured run).
+    """
+
+    step_free: float = 0.5
+    step_mm: float = 200.0
+    saturation_mm: float = 1000.0
+
+    def score(self, r: RobotResult) -> float:
+        return (
+            r.max_pos_mm
+            + self.step_mm * max(0.0, r.torque_step_ratio - self.step_free)
+            + self.saturation_mm * r.saturation_fraction
+        )
+
+
+def evaluate_batch(cfg, progress: Callable[[str, int, int], None] | None = None) -> list[RobotResult]:
+    """Warm up and measure ``cfg`` (``run.batch_size`` robots, each its own gains) as one batch:
+    ``warmup.passes`` passes (none for the Lagrangian baseline, as in Table 1), then the measured
+    run, each ``warmup.seconds`` from the start pose.
+
+    A robot that crosses the divergence bound (or whose step fails) in any pass is marked
+    diverged; the others go on. ``progress(phase, steps_done, steps_total)`` during the runs.
+    """
+    exp = Experiment(cfg)
+    B = exp.controller.batch_size
+    failed = [""] * B
+    passes = 0 if cfg.controller.type == "lagrangian" else cfg.warmup.passes  # nothing to learn: measure at once
+    metrics = None
+    for i in range(passes + 1):
+        phase = f"warm-up pass {i + 1}/{passes}" if i < passes else "the measured run"
+        cb = (lambda done, total, _err, _phase=phase: progress(_phase, done, total)) if progress else None
+        metrics = exp.run(progress=cb).metrics
+        for b, diverged in enumerate(metrics.per_robot_diverged or [True] * B):
+            if diverged and not failed[b]:
+                failed[b] = f"diverged in {phase}: {metrics.message}"
+        if all(failed):
+            break
+    out = []
+    for b in range(B):
+        if failed[b]:
+            out.append(RobotResult(True, message=failed[b]))
+            continue
+        out.append(
+            RobotResult(
+                False,
+                max_pos_mm=float(metrics.per_robot_max_pos_mm[b]),
+                saturation_fraction=float(metrics.per_robot_saturation_fraction[b]),
+                max_torque_step=float(metrics.per_robot_max_torque_step[b]),
+                torque_step_ratio=float(metrics.per_robot_torque_step_ratio[b]),
+            )
+        )
+    return out
+
+
+# --- storage ----------------------------------------------------------------------------------
+def _optuna():
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    return optuna
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
+
+
+def _rdb_storage(optuna, url: str, engine_kwargs: dict, attempts: int = 5):
+    """``RDBStorage(url)``; a database error is retried a few times, since two processes that open a
+    new database at once race to create its tables (one of them sees a UNIQUE constraint fail)."""
+    from sqlalchemy.exc import DBAPIError
+
+    for attempt in range(attempts):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs)
+        except DBAPIError:
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.2 * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+def open_storage(url: str | None, out: Path):
+    """The Optuna storage: ``None`` → ``sqlite:///OUT/study.db``; a URL with ``://`` → an RDB
+    storage (SQLAlchemy); anything else → an Optuna journal file at that path. Returns
+    ``(storage, description)``; a storage that cannot be opened is a :class:`TuneError`."""
+    optuna = _optuna()
+    if url is None:
+        url = f"sqlite:///{(out / 'study.db').resolve()}"
+    try:
+        if "://" in url:
+            kwargs = {}
+            if url.startswith("sqlite:"):
+                path = url.split(":///", 1)[1] if ":///" in url else ""
+                if path and path != ":memory:":
+                    ensure_file_target(Path(path), "study database")
+                kwargs = {"connect_args": {"timeout": 60}}  # two processes on one file: wait for the lock
+            return _rdb_storage(optuna, url, kwargs), url
+        path = Path(url)
+        ensure_file_target(path, "study journal")
+        from optuna.storages.journal import JournalFileBackend
+
+        return optuna.storages.JournalStorage(JournalFileBackend(str(path))), f"journal file {path}"
+    except NNOSCError as exc:
+        raise TuneError(f"--storage {url}: {exc}") from None
+    except Exception as exc:  # SQLAlchemy / Optuna: an unknown dialect, a bad URL, a locked or corrupt file
+        raise TuneError(f"--storage {url}: cannot open the study storage ({_first_line(exc)})") from None
+
+
+# --- the search -------------------------------------------------------------------------------
+@dataclass
+class TuneSettings:
+    """What a search does: ``trials`` simulated candidates (rejected ones not counted) in batches
+    of ``batch``, each with ``passes`` warm-up passes of ``seconds`` (``None``: the config's) and a
+    measured run of the same length; the sampler ``seed``; the space and the objective."""
+
+    trials: int = 32
+    batch: int = 8
+    passes: int | None = 2
+    seconds: float | None = 10.0
+    seed: int = 0
+    params: Sequence[str] | None = None
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    objective: Objective = field(default_factory=Objective)
+    max_rejections: int = 50  # consecutive rejected candidates per batch slot before giving up
+
+
+@dataclass
+class TuneResult:
+    study_name: str
+    storage: str
+    out: Path
+    trials_added: int
+    completed: int
+    failed: int
+    rejected: int
+    best_number: int | None
+    best_value: float | None
+    best_params: dict
+    wall_seconds: float
+    files: list[Path]
+
+
+def _fingerprint(cfg, space, settings: TuneSettings) -> dict:
+    """What must match for trials of one study to be comparable."""
+    return {
+        "robot": cfg.robot.model,
+        "controller": cfg.controller.type,
+        "space": [p.as_dict() for p in space],
+        "warmup": config_to_dict(cfg.warmup),
+        "trajectory": config_to_dict(cfg.trajectory),
+        "objective": dataclasses.asdict(settings.objective),
+    }
+
+
+def _evaluation_config(cfg, settings: TuneSettings):
+    ev = copy.deepcopy(cfg)
+    if settings.passes is not None:
+        ev.warmup.passes = settings.passes
+    if settings.seconds is not None:
+        ev.warmup.seconds = settings.seconds
+    ev.logging.tensorboard = False
+    ev.logging.model_stride = 0  # the networks-vs-model comparison only costs time here
+    ev.run.batch_size = 1
+    return ev.validate("tune evaluation config")
+
+
+def _start_values(cfg, space) -> dict[str, float]:
+    """The base config's gains as a candidate (the mean over the axes a parameter sets), clipped
+    into the search ranges."""
+    out = {}
+    for p in space:
+        base = _base(cfg, p.key)
+        axes = base[_PARTS[p.part]] if isinstance(base, list) else [base]
+        out[p.name] = min(max(sum(axes) / len(axes), p.low), p.high)
+    return out
+
+
+def tune(
+    cfg,
+    settings: TuneSettings,
+    out: str | Path,
+    storage: str | None = None,
+    study_name: str | None = None,
+    evaluate: Callable | None = None,
+    progress: bool = False,
+    report: Callable[[str], None] | None = log.info,
+) -> TuneResult:
+    """Run ``settings.trials`` more trials of the study ``study_name`` (default ``cfg.name``) in
+    ``storage`` (default ``sqlite:///OUT/study.db``), write the outputs into ``out``.
+
+    ``cfg`` is the base config (validated, one gain set); its warm-up lengths are replaced by
+    ``settings.passes`` / ``settings.seconds`` for the evaluation only (``best.yaml`` keeps them).
+    ``evaluate(batch_config, progress)`` defaults to :func:`evaluate_batch`.
+    """
+    optuna = _optuna()
+    from optuna.trial import TrialState
+
+    wall0 = time.perf_counter()
+    evaluate = evaluate or evaluate_batch
+    if settings.trials < 1 or settings.batch < 1:
+        raise TuneError(f"--trials and --batch must be >= 1, got {settings.trials} and {settings.batch}")
+    space = search_space(cfg.controller.type, settings.params, settings.ranges)
+    for p in space:
+        _base(cfg, p.key)
+    ev_cfg = _evaluation_config(cfg, settings)
+    out = ensure_dir(Path(out))
+    for name in OUTPUT_FILES:
+        ensure_file_target(out / name)
+    store, where = open_storage(storage, out)
+    study_name = study_name or cfg.name
+    try:
+        study = optuna.create_study(storage=store, study_name=study_name, direction="minimize", load_if_exists=True)
+    except Exception as exc:
+        raise TuneError(f"study {study_name!r} in {where}: {_first_line(exc)}") from None
+    if study.directions != [optuna.study.StudyDirection.MINIMIZE]:
+        raise TuneError(f"study {study_name!r} in {where} is not a minimisation of one value, as nnosc tune's is")
+    fingerprint = json.loads(json.dumps(_fingerprint(ev_cfg, space, settings)))
+    saved = study.user_attrs.get("nnosc_tune")
+    if saved is None:
+        study.set_user_attr("nnosc_tune", fingerprint)
+        study.set_user_attr("base_config", json.loads(json.dumps(config_to_dict(cfg))))
+    elif saved != fingerprint:
+        differ = sorted(k for k in fingerprint if saved.get(k) != fingerprint.get(k))
+        raise TuneError(
+            f"study {study_name!r} in {where} was created with another {', '.join(differ)}: trials of one study "
+            "must be comparable (use --study NAME or another --storage for a new search)"
+        )
+    existing = len(study.trials)
+    study.sampler = optuna.samplers.TPESampler(
+        seed=settings.seed + 1_000_003 * existing, multivariate=True, constant_liar=True
+    )
+    if existing == 0:
+        study.enqueue_trial(_start_values(cfg, space), user_attrs={"start": True}, skip_if_exists=True)
+    if report:
+        report(
+            f"tuning {cfg.controller.type} on {cfg.robot.model}: {settings.trials} trials in batches of "
+            f"{settings.batch}, {ev_cfg.warmup.passes} warm-up passes + 1 measured run of {ev_cfg.warmup.seconds:g} s "
+            f"each; {len(space)} parameters; study {study_name!r} in {where} ({existing} trials so far) -> {out}"
+        )
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=settings.trials, desc="tune", unit="trial", dynamic_ncols=True, file=sys.stderr)
+
+    def best_text() -> str:
+        try:
+            b = study.best_trial
+        except ValueError:
+            return "best -"
+        return f"best {b.value:.3f} mm (#{b.number})"
+
+    last_update = [0.0]
+
+    def phase(text: str, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if bar is not None and (done == total or now - last_update[0] > 0.5):
+            last_update[0] = now
+            bar.set_postfix_str(f"{text} {100 * done / max(total, 1):3.0f}% | {best_text()}", refresh=True)
+
+    def say(line: str) -> None:
+        if bar is not None:
+            bar.write(line, file=sys.stderr)
+        elif report:
+            report(line)
+
+    added = completed = failed = rejected = 0
+    files: list[Path] = []
+    objective = settings.objective
+    try:
+        while added < settings.trials:
+            size = min(settings.batch, settings.trials - added)
+            pending: list = []
+            try:
+                misses = 0
+                while len(pending) < size:
+                    trial = study.ask()
+                    values = {p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in space}
+                    problem = candidate_problem(ev_cfg, space, values)
+                    if problem is not None:
+                        trial.set_user_attr("rejected", problem[:500])
+                        study.tell(trial, state=TrialState.PRUNED)
+                        rejected += 1
+                        misses += 1
+                        if misses >= settings.max_rejections * size:
+                            raise TuneError(
+                                f"{misses} candidates in a row violate the stability products or the config "
+                                f"checks (last: {problem[:200]}): narrow the search ranges"
+                            )
+                        continue
+                    pending.append((trial, values))
+                batch_cfg = with_gains(ev_cfg, space, [v for _, v in pending]).validate("tune batch config")
+                products = _products(batch_cfg)
+                t0 = time.perf_counter()
+                results = evaluate(batch_cfg, phase)
+                seconds = time.perf_counter() - t0
+                if len(results) != len(pending):
+                    raise TuneError(f"the evaluation returned {len(results)} results for {len(pending)} candidates")
+                batch_id = pending[0][0].number  # a batch is named by its first trial
+                for b, ((trial, _), r) in enumerate(zip(pending, results, strict=True)):
+                    attrs = {
+                        "batch": batch_id,
+                        "robot": b,
+                        "batch_size": len(pending),
+                        "batch_wall_s": round(seconds, 2),
+                        "diverged": r.diverged,
+                    }
+                    if r.diverged:
+                        attrs["failure"] = r.message[:500]
+                    else:
+                        attrs.update(
+                            max_pos_mm=r.max_pos_mm,
+                            max_torque_step=r.max_torque_step,
+                            torque_step_ratio=r.torque_step_ratio,
+                            saturation_fraction=r.saturation_fraction,
+                        )
+                    for k, v in attrs.items():
+                        trial.set_user_attr(k, v)
+                    score = objective.score(r) if not r.diverged else math.nan
+                    if r.diverged or not math.isfinite(score):
+                        study.tell(trial, state=TrialState.FAIL)
+                        failed += 1
+                    else:
+                        study.tell(trial, score)
+                        completed += 1
+                pending = []
+                added += size
+                log.debug("batch of %d in %.1f s, worst-robot products %s", size, seconds, products)
+            except BaseException as exc:
+                for trial, _ in pending:  # the running batch is lost, and told so (the others are kept)
+                    try:
+                        trial.set_user_attr("failure", "interrupted" if isinstance(exc, KeyboardInterrupt) else "error")
+                        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+                    except Exception:  # noqa: S110 - the storage itself may be what failed
+                        pass
+                raise
+            files = write_outputs(study, cfg, space, out)
+            if bar is not None:
+                bar.update(size)
+                bar.set_postfix_str(best_text(), refresh=True)
+            counts = f"{completed} ok, {failed} failed, {rejected} rejected"
+            say(f"{added}/{settings.trials} trials ({counts}): {best_text()}")
+    finally:
+        if bar is not None:
+            bar.close()
+    best = _best(study)
+    return TuneResult(
+        study_name,
+        where,
+        out,
+        added,
+        completed,
+        failed,
+        rejected,
+        best.number if best else None,
+        best.value if best else None,
+        dict(best.params) if best else {},
+        time.perf_counter() - wall0,
+        files,
+    )
+
+
+def _best(study):
+    try:
+        return study.best_trial
+    except ValueError:
+        return None
+
+
+# --- outputs ----------------------------------------------------------------------------------
+class _Dumper(yaml.SafeDumper):
+    pass
+
+
+def _flow_numbers(dumper, data):
+    flow = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _flow_numbers)
+
+
+def best_config(cfg, space: Sequence[SearchParam], params: dict[str, float]):
+    """The base config with one trial's gains: a complete, validated single-robot config."""
+    best = with_gains(cfg, space, params)
+    best.run.batch_size = 1
+    best.name = f"{cfg.name}_tuned"
+    return best.validate("best config")
+
+
+def write_outputs(study, cfg, space: Sequence[SearchParam], out: Path) -> list[Path]:
+    """``trials.csv``, ``history.png`` and ``importances.png`` (with at least two completed trials)
+    and, once a trial has completed, ``best.yaml`` / ``best.json``; each written atomically."""
+    files = [_write_csv(study, out / "trials.csv")]
+    best = _best(study)
+    if best is not None:
+        files += _write_best(study, best, cfg, space, out)
+    files += _write_plots(study, out)
+    return files
+
+
+def _write_best(study, best, cfg, space, out: Path) -> list[Path]:
+    good = best_config(cfg, space, {p.name: best.params[p.name] for p in space})
+    fp = study.user_attrs.get("nnosc_tune", {})
+    warm = fp.get("warmup", {})
+    confirm = (
+        f"--set warmup.passes={warm.get('passes')} --set warmup.seconds={warm.get('seconds')}" if warm else ""
+    ).strip()
+    header = [
+        f"# Tuned by nnosc tune: study {study.study_name!r}, best of {len(study.trials)} trials: trial {best.number},",
+        f"# score {best.value:.4f} mm (max |e_pos| {best.user_attrs.get('max_pos_mm', math.nan):.4f} mm on its "
+        "measured run, plus penalties).",
+        "# Searched: " + ", ".join(f"{p.name} = {best.params[p.name]:.6g}" for p in space),
+        f"# The search measured each candidate after {warm.get('passes')} warm-up passes of {warm.get('seconds')} s;",
+        f"# this file keeps the base config's warm-up ({cfg.warmup.passes} x {cfg.warmup.seconds:g} s). To reproduce",
+        "# the trial:",
+        "#   nnosc train --config best.yaml --out DIR "
+        + confirm
+        + " && nnosc eval --checkpoint DIR/last.pt "
+        + confirm,
+    ]
+    text = "\n".join(header) + "\n" + yaml.dump(config_to_dict(good), Dumper=_Dumper, sort_keys=False)
+    yaml_path = atomic_write_text(out / "best.yaml", text)
+    summary = {
+        "study": study.study_name,
+        "trial": best.number,
+        "score_mm": best.value,
+        "params": dict(best.params),
+        "measured": {k: v for k, v in best.user_attrs.items() if k != "start"},
+        "evaluation": {"warmup": warm},
+        "trials": len(study.trials),
+        "states": {s: sum(t.state.name == s for t in study.trials) for s in ("COMPLETE", "FAIL", "PRUNED", "RUNNING")},
+    }
+    return [yaml_path, atomic_write_json(out / "best.json", summary)]
+
+
+def _write_csv(study, path: Path) -> Path:
+    """The columns of ``study.trials_dataframe()`` (number, value, datetimes, duration, params_*,
+    user_attrs_*, state), written with the csv module (no pandas needed)."""
+    trials = study.get_trials(deepcopy=False)
+    params = sorted({k for t in trials for k in t.params})
+    attrs = sorted({k for t in trials for k in t.user_attrs})
+    head = [
+        "number",
+        "value",
+        "datetime_start",
+        "datetime_complete",
+        "duration",
+        *(f"params_{k}" for k in params),
+        *(f"user_attrs_{k}" for k in attrs),
+        "state",
+    ]
+
+    def cell(v: Any) -> Any:
+        if v is None:
+            return ""
+        if isinstance(v, datetime):
+            return v.isoformat(sep=" ")
+        if isinstance(v, (dict, list)):
+            return json.dumps(v)
+        return v
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    for t in trials:
+        duration = (
+            (t.datetime_complete - t.datetime_start).total_seconds()
+            if t.datetime_complete and t.datetime_start
+            else None
+        )
+        w.writerow(
+            [
+                t.number,
+                cell(t.value),
+                cell(t.datetime_start),
+                cell(t.datetime_complete),
+                cell(duration),
+                *(cell(t.params.get(k)) for k in params),
+                *(cell(t.user_attrs.get(k)) for k in attrs),
+                t.state.name,
+            ]
+        )
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _save_axes(ax, path: Path) -> Path:
+    fig = ax.figure
+    fig.set_size_inches(8, 5)
+    fig.tight_layout()
+    try:
+        return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+
+
+def _write_plots(study, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from optuna.trial import TrialState
+    from optuna.visualization import matplotlib as ovm
+
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))]
+    files = []
+    if done:
+        ax = ovm.plot_optimization_history(study, target_name="score [mm]")
+        if min(t.value for t in done) > 0:
+            ax.set_yscale("log")  # a poor start and a good best differ by decades
+        ax.set_title(f"{study.study_name}: optimisation history ({len(done)} completed trials)")
+        files.append(_save_axes(ax, out / "history.png"))
+    if len(done) >= 2:
+        try:
+            ax = ovm.plot_param_importances(study, target_name="score [mm]")  # PED-ANOVA: deterministic
+        except (
+            ImportError,
+            RuntimeError,
+            ValueError,
+            ZeroDivisionError,
+        ) as exc:  # e.g. every completed trial scored the same
+            log.warning("parameter importances not plotted: %s", _first_line(exc))
+        else:
+            files.append(_save_axes(ax, out / "importances.png"))
+    return files
