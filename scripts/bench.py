@@ -155,6 +155,13 @@ def section_steps(robot: str, compile: bool, rounds: int = 5) -> dict:
         calls[f"{short}_step_us_eager"] = controller_step_call(robot, name, False)
         if compile:
             calls[f"{short}_step_us"] = controller_step_call(robot, name, True)
+    if compile:  # the same step with torch's public AOTInductor calls only, and with each internal alone
+        for setting, key in (("0", "public"), ("stack", "stack_only"), ("runner", "runner_only")):
+            os.environ["TORCH_NNOSC_AOTI_INTERNALS"] = setting
+            try:
+                calls[f"observer_step_us_{key}"] = controller_step_call(robot, "nn_observer", True)
+            finally:
+                del os.environ["TORCH_NNOSC_AOTI_INTERNALS"]
     calls["anchor_osc_step_us"] = anchor_step_call(robot)
     samples: dict[str, list[float]] = {key: [] for key in calls}
     for _ in range(rounds):
@@ -165,6 +172,17 @@ def section_steps(robot: str, compile: bool, rounds: int = 5) -> dict:
     out["observer_over_anchor"] = statistics.median(
         [o / a for o, a in zip(samples[key], samples["anchor_osc_step_us"], strict=True)]
     )
+    if compile:
+        out["public_over_internals"] = statistics.median(
+            [p / o for p, o in zip(samples["observer_step_us_public"], samples["observer_step_us"], strict=True)]
+        )
+        print(
+            f"  observer compiled, public AOTInductor calls only: {out['observer_step_us_public']:.1f} µs "
+            f"({out['public_over_internals']:.2f}x the step with compiled._aoti_internals); with the stack "
+            f"codegen alone {out['observer_step_us_stack_only']:.1f} µs, the flat runner alone "
+            f"{out['observer_step_us_runner_only']:.1f} µs",
+            flush=True,
+        )
     out["observer_eager_over_anchor"] = statistics.median(
         [o / a for o, a in zip(samples["observer_step_us_eager"], samples["anchor_osc_step_us"], strict=True)]
     )

@@ -8,6 +8,8 @@ pose): an oracle that shares no code with torch_nnosc's RNEA or pytorch-kinemati
 import io
 import json
 import logging
+import os
+import tempfile
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 from typing import NamedTuple
@@ -17,8 +19,41 @@ import numpy as np
 import pytest
 import torch
 
-DATA = Path(__file__).parent / "data"
+REPO = Path(__file__).resolve().parent.parent  # the checkout: pyproject.toml, configs/, torch_nnosc/
+DATA = REPO / "tests" / "data"
 ROBOTS = ("puma560", "ur5e", "panda")  # the embedded robots: 6, 6 and 7 joints
+
+_CACHE_ENV = "TORCH_NNOSC_CACHE"
+_saved_cache: list[str | None] = []
+
+
+def kernel_cache_dir() -> Path:
+    """Where the tests keep compiled kernels and C helpers: ``$TORCH_NNOSC_TEST_CACHE``, else
+    ``<temp>/torch_nnosc-test-cache-<uid>`` (one per user, so two users of a machine never share it)."""
+    chosen = os.environ.get("TORCH_NNOSC_TEST_CACHE")
+    if chosen:
+        return Path(chosen)
+    user = os.getuid() if hasattr(os, "getuid") else os.environ.get("USERNAME", "user")
+    return Path(tempfile.gettempdir()) / f"torch_nnosc-test-cache-{user}"
+
+
+def pytest_configure(config):
+    """The whole session writes compiled kernels (AOTInductor packages) and the plant's C helper into
+    :func:`kernel_cache_dir`, never the user's ``~/.cache/torch_nnosc``: ``$TORCH_NNOSC_CACHE`` (read by
+    ``torch_nnosc._io.cache_dir``) is set in ``os.environ``, so CLI subprocesses inherit it. The folder
+    persists across runs on purpose: a second run loads the kernels instead of compiling them again
+    (delete it, or point ``TORCH_NNOSC_TEST_CACHE`` at an empty folder, for a cold run). Tests that
+    need an empty cache of their own still ``monkeypatch.setenv("TORCH_NNOSC_CACHE", tmp_path)``."""
+    _saved_cache.append(os.environ.get(_CACHE_ENV))
+    os.environ[_CACHE_ENV] = str(kernel_cache_dir())
+
+
+def pytest_unconfigure(config):
+    saved = _saved_cache.pop() if _saved_cache else None
+    if saved is None:
+        os.environ.pop(_CACHE_ENV, None)
+    else:
+        os.environ[_CACHE_ENV] = saved
 
 
 @pytest.fixture(autouse=True)

@@ -387,10 +387,13 @@ def test_a_run_shorter_than_a_period_says_so_instead_of_nan(tmp_path):
     assert "shorter than a trajectory period" in line and "nan" not in line
 
 
+@pytest.mark.slow
 def test_a_saturating_run_is_not_reported_as_plain_ok(tmp_path):
     """Torque limits far below what the arm needs (and a divergence bound it cannot cross): nearly every
     step saturates, the run stays finite and within its bound, and the pass line says so."""
-    xml = (Path(__file__).parents[1] / "torch_nnosc" / "assets" / "puma560.xml").read_text()
+    from torch_nnosc.model.robot import robot_path
+
+    xml = robot_path("puma560").read_text()
     weak = re.sub(r'(<motor name="motor\d" joint="joint\d" ctrlrange=")[^"]+"', r'\1-2 2"', xml)
     assert weak.count('ctrlrange="-2 2"') == 6
     model = tmp_path / "weak_puma.xml"
@@ -602,6 +605,22 @@ def test_other_bad_library_input_raises_a_typed_error(name):
     assert isinstance(info.value, errors.NNOSCError) and needle in str(info.value), str(info.value)
 
 
-def test_the_table_has_at_least_forty_rows():
-    rows = len(CLI_ROWS) + len(_controller_rows()) + len(_spec_rows()) + len(_plant_rows()) + len(_other_api_rows())
-    assert len(CLI_ROWS) >= 40 and rows >= 80, rows
+def test_the_table_covers_every_command_that_reads_input_and_every_input_error():
+    """Every command of ``nnosc --help`` that reads a config, a model file or a checkpoint has rows
+    (tune's own are in test_tune.py; doctor reads none), the rows name only real commands, every typed
+    error the library raises for bad input is expected by a row, and the table keeps its size."""
+    code, out, _ = _run(["--help"])
+    assert code == 0
+    commands = set(re.search(r"\{([a-z,]+)\}", out).group(1).split(","))
+    covered = {row.argv[0] for row in CLI_ROWS.values()}
+    assert covered == commands - {"tune", "doctor"}, (covered, commands)
+    library = [_controller_rows(), _spec_rows(), _plant_rows(), _other_api_rows()]
+    raised = {error for rows in library for _, error, _ in rows.values()}
+    assert raised >= {
+        errors.ShapeError,
+        errors.NonFiniteError,
+        errors.ConfigError,
+        errors.ModelFileError,
+        errors.CheckpointError,
+    }
+    assert len(CLI_ROWS) >= 40 and len(CLI_ROWS) + sum(len(rows) for rows in library) >= 80

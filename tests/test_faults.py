@@ -25,10 +25,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from torch_nnosc.cli import main
 from torch_nnosc.workflow.checkpoint import load_checkpoint
+
+pytestmark = pytest.mark.slow  # fault tests: SIGKILL and Ctrl-C of real nnosc processes
 
 PASSES = 6
 ARGS = [
@@ -115,7 +118,7 @@ def _check_folder_is_whole(out: Path) -> None:
             continue
         if path.suffix == ".pt":
             ckpt = torch.load(path, map_location="cpu", weights_only=True)  # plain data, whole
-            assert ckpt["format"] == "torch_nnosc.workflow.checkpoint" and 0 <= ckpt["pass_index"] < PASSES
+            assert ckpt["format"] == "torch_nnosc.checkpoint" and 0 <= ckpt["pass_index"] < PASSES
         elif path.name == "metrics.json":
             assert len(json.loads(path.read_text())["passes"]) <= PASSES
         else:

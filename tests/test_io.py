@@ -68,3 +68,22 @@ def test_a_folder_below_a_file_is_refused_before_any_work(tmp_path):
 def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_NNOSC_CACHE", str(tmp_path / "c"))
     assert cache_dir() == tmp_path / "c"
+
+
+def test_the_test_session_caches_kernels_outside_the_home_folder():
+    """conftest points the whole session (and every subprocess it starts) at a temporary cache:
+    no test compiles into the user's ~/.cache/torch_nnosc."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from conftest import kernel_cache_dir
+
+    assert cache_dir() == kernel_cache_dir()
+    home_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torch_nnosc"
+    assert cache_dir().resolve() != home_cache.resolve()
+    code = "from torch_nnosc._io import cache_dir; print(cache_dir())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env={**os.environ})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == str(kernel_cache_dir())

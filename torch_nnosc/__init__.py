@@ -2,21 +2,20 @@
 
 A PyTorch implementation of Soewandito, Oetomo & Ang (2010), "Neuro-Adaptive Motion Control with
 Velocity Observer in Operational Space Formulation", for any serial arm MuJoCo can compile (the
-PUMA 560, UR5e and Franka Panda are embedded).
+PUMA 560, UR5e and Franka Panda are embedded)::
 
-Main entry points::
+    import torch_nnosc as tn
+    controller = tn.load_controller("runs/nn_observer/last.pt").controller   # a new run starts from q
+    tau = controller(q_measured, target)          # (B, n) rad, TaskTarget -> (B, n) N m
 
-    import torch_nnosc as nn
-    controller = nn.load_controller("runs/nn_observer/last.pt")   # a new run starts from q
-    tau = controller(q_measured, target)          # (B, n) rad -> (B, n) N m
-
-Layers, imported lazily (``nnosc --help`` loads none of them): ``robot`` (the MuJoCo-compiled
-description), ``kinematics``, ``dynamics`` (eqs. 1-5), ``sim`` (the only module that steps
-MuJoCo), ``networks`` (eqs. 37-40), ``laws`` (eqs. 61, 71-78, 124-131), ``observer`` (eqs. 31-32,
-112-117), ``controllers`` (eqs. 17-22, 118-123, Lagrangian baseline), ``trajectory``, ``config``,
-``build``, ``checkpoint``, ``experiment`` (closed loop, warm-up, Table 1), ``stability``
-(Proposition 4.1), ``tune`` (gain search with Optuna), ``identify`` (a least-squares refit of ĝx,
-τ̂x after warm-up), ``cli``.
+The top level holds what a user of the controllers calls: the controllers and their specs, robot
+loading, kinematics and dynamics, the simulated plant, trajectories, checkpoints and the errors.
+The layers, each a subpackage imported only on first use (``nnosc --help`` loads none of them),
+import one way, from the robot up: ``model`` (the arm: description, kinematics, dynamics, eqs. 1-5),
+``compiled`` (the AOTInductor step), ``control`` (networks eqs. 37-40, laws eqs. 61, 71-78,
+124-131, observer eqs. 31-32, 112-117, controllers eqs. 17-22, 118-123, trajectories), ``sim``
+(the only plant this package steps), ``workflow`` (configs, the runner, Table 1, the tuner,
+identify, logging) and ``cli``.
 """
 
 from __future__ import annotations
@@ -26,18 +25,26 @@ from typing import TYPE_CHECKING
 
 # public name -> the module that defines it (imported on first access)
 _LAZY = {
-    "NNOSCError": "errors",
-    "ShapeError": "errors",
-    "NonFiniteError": "errors",
-    "ModelFileError": "errors",
-    "SingularityError": "errors",
-    "ConfigError": "errors",
-    "StabilityError": "errors",
-    "TrajectoryError": "errors",
-    "CheckpointError": "errors",
-    "DivergenceError": "errors",
-    "OutputError": "errors",
-    "TuneError": "errors",
+    # errors
+    **dict.fromkeys(
+        [
+            "NNOSCError",
+            "ShapeError",
+            "NonFiniteError",
+            "ModelFileError",
+            "SingularityError",
+            "ConfigError",
+            "StabilityError",
+            "TrajectoryError",
+            "CheckpointError",
+            "DivergenceError",
+            "OutputError",
+            "TuneError",
+            "NativeLibraryError",
+        ],
+        "errors",
+    ),
+    # the arm
     "Pose": "model.targets",
     "TaskTarget": "model.targets",
     "RobotDescription": "model.robot",
@@ -48,39 +55,38 @@ _LAZY = {
     "rotation_angle": "model.kinematics",
     "RigidBodyDynamics": "model.dynamics",
     "TaskSpaceDynamics": "model.dynamics",
-    "Plant": "sim.plant",
-    "TermNetworks": "control.networks",
-    "ThreeLayerNetwork": "control.networks",
-    "NetworkGains": "control.specs",
-    "NetworkSpec": "control.specs",
-    "ObserverGains": "control.specs",
-    "FilterSpec": "control.specs",
-    "NullSpaceGains": "control.specs",
-    "VelocityObserver": "control.observer",
+    # controllers and their blocks
     "TaskSpaceController": "control.controllers",
     "NNObserverController": "control.controllers",
     "NNFilteredController": "control.controllers",
     "LagrangianController": "control.controllers",
+    "TermNetworks": "control.networks",
+    "ThreeLayerNetwork": "control.networks",
+    "VelocityObserver": "control.observer",
+    **dict.fromkeys(
+        [
+            "NetworkGains",
+            "NetworkSpec",
+            "ObserverGains",
+            "FilterSpec",
+            "NullSpaceGains",
+            "FilteredGains",
+            "LagrangianGains",
+        ],
+        "control.specs",
+    ),
+    "proposition_4_1": "control.stability",
     "Circle": "control.trajectory",
     "FigureEight": "control.trajectory",
     "PointToPoint": "control.trajectory",
     "Sweep": "control.trajectory",
-    "refit_output_layers": "workflow.identify",
-    "ExperimentConfig": "workflow.config",
-    "load_config": "workflow.config",
-    "build_controller": "workflow.build",
-    "build_plant": "workflow.build",
-    "build_trajectory": "workflow.build",
+    # the simulated arm
+    "Plant": "sim.plant",
+    # weights on disk
     "load_controller": "workflow.checkpoint",
+    "LoadedController": "workflow.checkpoint",
     "save_checkpoint": "workflow.checkpoint",
     "load_checkpoint": "workflow.checkpoint",
-    "Experiment": "workflow.experiment",
-    "closed_loop_run": "workflow.experiment",
-    "run_table1": "workflow.experiment",
-    "format_table1": "workflow.experiment",
-    "FilteredGains": "control.specs",
-    "LagrangianGains": "control.specs",
-    "proposition_4_1": "control.stability",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]
@@ -137,6 +143,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
         ConfigError,
         DivergenceError,
         ModelFileError,
+        NativeLibraryError,
         NNOSCError,
         NonFiniteError,
         OutputError,
@@ -151,8 +158,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
     from torch_nnosc.model.robot import RobotDescription, load_robot
     from torch_nnosc.model.targets import Pose, TaskTarget
     from torch_nnosc.sim.plant import Plant
-    from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
-    from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller, save_checkpoint
-    from torch_nnosc.workflow.config import ExperimentConfig, load_config
-    from torch_nnosc.workflow.experiment import Experiment, closed_loop_run, format_table1, run_table1
-    from torch_nnosc.workflow.identify import refit_output_layers
+    from torch_nnosc.workflow.checkpoint import LoadedController, load_checkpoint, load_controller, save_checkpoint

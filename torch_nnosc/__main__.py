@@ -2,9 +2,11 @@
 
 import os
 import signal
+from types import FrameType
 
 
-def _interrupted(signum, frame):  # Ctrl-C while the command's own modules load: one line, exit 130
+# Ctrl-C while the command's own modules load: one line, exit 130
+def _interrupted(signum: int, frame: FrameType | None) -> None:
     os.write(2, b"nnosc: interrupted\n")
     os._exit(130)
 

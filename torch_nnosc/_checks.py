@@ -10,16 +10,21 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from typing import TypeAlias
 
 import torch
+from numpy.typing import ArrayLike
 
 from torch_nnosc.errors import ConfigError, NonFiniteError, ShapeError
 
-__all__ = ["as_batch", "finite_number", "positive_int", "gain_tensor", "check_gain", "check_memory"]
+__all__ = ["TensorLike", "as_batch", "finite_number", "positive_int", "gain_tensor", "check_gain", "check_memory"]
+
+TensorLike: TypeAlias = torch.Tensor | ArrayLike
+"""What the public methods accept for a state or a target: a tensor, a numpy array, a (nested) list or a number."""
 
 
 def as_batch(
-    x,
+    x: TensorLike,
     name: str,
     width: int | tuple[int, ...],
     *,
@@ -72,7 +77,7 @@ def _raise_non_finite(x: torch.Tensor, name: str) -> None:
 
 
 def finite_number(
-    value, name: str, *, positive: bool = True, allow_zero: bool = False, error: type[Exception] = ConfigError
+    value: object, name: str, *, positive: bool = True, allow_zero: bool = False, error: type[Exception] = ConfigError
 ) -> float:
     """``float(value)`` if it is a finite real number (and ``> 0``, or ``>= 0`` with ``allow_zero``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -89,7 +94,7 @@ def finite_number(
 
 
 def positive_int(
-    value, name: str, *, minimum: int = 1, maximum: int | None = None, error: type[Exception] = ConfigError
+    value: object, name: str, *, minimum: int = 1, maximum: int | None = None, error: type[Exception] = ConfigError
 ) -> int:
     """``value`` if it is an integer in ``[minimum, maximum]``."""
     if isinstance(value, bool) or not isinstance(value, int):
@@ -101,7 +106,7 @@ def positive_int(
 
 
 def gain_tensor(
-    value,
+    value: object,
     name: str,
     batch: int,
     width: int = 1,
@@ -144,7 +149,7 @@ def gain_tensor(
     return t.to(dtype=dtype, device=device).contiguous().clone()  # contiguous: compiled kernels assume it
 
 
-def _plain(value):
+def _plain(value: object) -> object:
     if isinstance(value, bool):
         raise TypeError
     if isinstance(value, Sequence) and not isinstance(value, str):
@@ -152,7 +157,7 @@ def _plain(value):
     return value
 
 
-def check_gain(value, name: str, *, allow_zero: bool = False) -> None:
+def check_gain(value: object, name: str, *, allow_zero: bool = False) -> None:
     """Refuse a gain that is not made of finite, positive (``allow_zero``: non-negative) numbers, whatever
     its shape (the shape is checked against the robot and the batch where the gain is used)."""
     try:
@@ -169,7 +174,7 @@ def check_gain(value, name: str, *, allow_zero: bool = False) -> None:
         )
 
 
-def _short(value, limit: int = 120) -> str:
+def _short(value: object, limit: int = 120) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
 

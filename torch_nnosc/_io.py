@@ -66,7 +66,7 @@ def atomic_write_json(path: str | os.PathLike, data: Any) -> Path:
     return atomic_write_text(path, text)
 
 
-def _json_default(value):
+def _json_default(value: Any) -> float | str:  # json's default= hook: whatever json cannot encode
     try:
         return float(value)
     except (TypeError, ValueError):

@@ -5,7 +5,7 @@ command line all use, and :func:`options` to list or check them.
 from __future__ import annotations
 
 import typing
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 __all__ = [
     "ControllerType",
@@ -34,12 +34,15 @@ StabilityPolicy = Literal["raise", "warn", "ignore"]
 EmbeddedRobot = Literal["puma560", "ur5e", "panda"]
 
 
-def options(choice_type) -> tuple:
+_T = TypeVar("_T")
+
+
+def options(choice_type: object) -> tuple[Any, ...]:
     """The values of a ``Literal`` type, in declaration order: ``options(BoundMode)``."""
     return typing.get_args(choice_type)
 
 
-def check_choice(value, choice_type, name: str, error=ValueError):
+def check_choice(value: _T, choice_type: object, name: str, error: type[Exception] = ValueError) -> _T:
     """Return ``value`` if it is one of ``choice_type``'s values, else raise ``error`` naming ``name``."""
     allowed = options(choice_type)
     if isinstance(value, bool) or value not in allowed:

@@ -76,3 +76,7 @@ class OutputError(NNOSCError, OSError):
 
 class TuneError(NNOSCError, ValueError):
     """A gain search cannot start or continue: a bad search space, storage or study."""
+
+
+class NativeLibraryError(NNOSCError, RuntimeError):
+    """A native library the package needs (MuJoCo's shared library) cannot be found or loaded."""

@@ -25,10 +25,21 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from torch_nnosc.choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
 from torch_nnosc.errors import CheckpointError, ConfigError, NNOSCError
+
+if TYPE_CHECKING:  # imported where used: `nnosc --help` loads neither
+    from tqdm import tqdm
+
+    from torch_nnosc.control.controllers import TaskSpaceController
+    from torch_nnosc.workflow.config import ExperimentConfig
+    from torch_nnosc.workflow.experiment import Experiment, RunMetrics, RunRecord
+    from torch_nnosc.workflow.logger import RunLogger
 
 __all__ = ["main"]
 
@@ -40,10 +51,11 @@ class _Bar:
     """A tqdm bar per pass: pass index, simulated time and the current position error."""
 
     def __init__(self, enabled: bool, dt: float):
-        self.enabled, self.dt, self.bar = enabled, dt, None
+        self.enabled, self.dt = enabled, dt
+        self.bar: tqdm[Any] | None = None
 
-    def factory(self, label: str):
-        def make(i, n):
+    def factory(self, label: str) -> Callable[[int, int], Callable[[int, int, float], None] | None]:
+        def make(i: int, n: int) -> Callable[[int, int, float], None] | None:
             if not self.enabled:
                 return None
             from tqdm import tqdm
@@ -55,7 +67,7 @@ class _Bar:
             )
             last = [0]
 
-            def update(done, total, err_mm):
+            def update(done: int, total: int, err_mm: float) -> None:
                 if bar.total is None:
                     bar.total = total
                 bar.update(done - last[0])
@@ -88,9 +100,17 @@ def _hparams(cfg, phase: str) -> dict:
 
 
 def _compile_note(cfg) -> None:
-    if cfg.controller.compile:
+    """Say how the control step will run (the command's first line): compiled, or eagerly and why."""
+    from torch_nnosc.compiled.kernel import availability
+
+    if not cfg.controller.compile:  # asked for: nothing to say
+        return
+    ok, why = availability(cfg.run.device)
+    if not ok:
+        log.warning("the control step runs eagerly (about 70x slower): %s", why)
+    else:
         log.info(
-            "the control step is compiled ahead of time on first use (one-off, 20-40 s, then cached; "
+            "the control step is compiled ahead of time on first use (one-off, 20-60 s, then cached; "
             "--set controller.compile=false to skip)"
         )
 
@@ -123,62 +143,24 @@ def _stability_note(exp) -> None:
 
 # --- train --------------------------------------------------------------------------------------
 def cmd_train(args) -> int:
-    from torch_nnosc._io import atomic_write_json, ensure_dir
-    from torch_nnosc._machine import describe
-    from torch_nnosc.workflow.checkpoint import load_controller, save_checkpoint
-    from torch_nnosc.workflow.config import config_to_dict, load_config
-    from torch_nnosc.workflow.experiment import Experiment, RunMetrics
-    from torch_nnosc.workflow.logger import NullLogger, TensorBoardLogger
+    """``nnosc train``: the warm-up passes of a new run, or of the run saved in ``--out`` (``--resume``),
+    with a checkpoint after every good pass."""
+    from torch_nnosc._io import ensure_dir
+    from torch_nnosc.workflow.experiment import Experiment
 
-    if args.resume:
-        if args.out is None:
-            raise ConfigError("--resume needs --out DIR (the folder holding last.pt)")
-        out = Path(args.out)
-        if args.config is not None:
-            log.warning(
-                "--resume uses the config saved in %s; --config %s is ignored (use --set to change keys)",
-                out / "last.pt",
-                args.config,
-            )
-        if not (out / "last.pt").exists():
-            raise ConfigError(
-                f"--resume: no checkpoint {out / 'last.pt'} to resume (no pass has finished in {out} yet: "
-                "start the run again without --resume)"
-            )
-        controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
-        if args.robot is not None and args.robot != ckpt.get("robot", cfg.robot.model):
-            raise ConfigError(f"--robot {args.robot}: {out / 'last.pt'} was trained on {ckpt.get('robot')}")
-        start = int(ckpt["pass_index"]) + 1
-        if start >= cfg.warmup.passes:
-            raise ConfigError(
-                f"warmup.passes: {out / 'last.pt'} has done {start} of warmup.passes = {cfg.warmup.passes}: "
-                f"nothing to resume (--set warmup.passes=N with N > {start} adds passes)"
-            )
-        history = list(ckpt.get("metrics") or [])
-        rng = ckpt.get("plant_rng")
-    else:
-        cfg = load_config(args.config, args.set, robot=args.robot)
-        out = Path(args.out) if args.out else Path("runs") / cfg.name
-        if (out / "last.pt").exists():
-            raise ConfigError(f"{out / 'last.pt'} exists: use --resume to continue it or --out for a new folder")
-        controller, start, history, rng = None, 0, [], None
-        if cfg.warmup.passes < 1:
-            raise ConfigError(f"warmup.passes: {cfg.warmup.passes}: nothing to train (at least 1)")
+    run = _resumed_run(args) if args.resume else _new_run(args)
+    cfg, out = run.cfg, run.out
     ensure_dir(out)
-    exp = Experiment(cfg, controller)
-    if rng is not None:
+    exp = Experiment(cfg, run.controller)
+    if run.rng is not None:
         try:
-            exp.plant.set_rng_state(rng)
+            exp.plant.set_rng_state(run.rng)
         except ConfigError as exc:
             raise CheckpointError(f"{out / 'last.pt'}: plant_rng: {exc}") from None
-    if start:
-        log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", start, cfg.warmup.passes)
+    if run.start:
+        log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", run.start, cfg.warmup.passes)
     _stability_note(exp)
-    logger = (
-        TensorBoardLogger(out / "tb", purge_step=start * exp.steps_per_pass if start else None)
-        if cfg.logging.tensorboard
-        else NullLogger()
-    )
+    logger = _train_logger(cfg, out, run.start * exp.steps_per_pass if run.start else None)
     bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
     log.info(
         "training %s '%s' on %s: %d passes x %g s -> %s",
@@ -191,9 +173,100 @@ def cmd_train(args) -> int:
     )
     _compile_note(cfg)
     wall0 = time.perf_counter()
+    on_pass = _checkpoint_writer(exp, out, run.history, bar)
+    try:
+        _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
+        records = exp.warmup(
+            start_pass=run.start, logger=logger, on_pass=on_pass, progress_factory=bar.factory(cfg.name)
+        )
+    except KeyboardInterrupt:
+        bar.close()
+        logger.close()
+        last = out / "last.pt"
+        log.error("interrupted; last good checkpoint: %s", last if last.exists() else "none yet")
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+    _close_training(logger, cfg, out, run.history, wall0)
+    return EXIT_OK if all(r.metrics.status == "ok" for r in records) else EXIT_DIVERGED
+
+
+class _TrainRun(NamedTuple):
+    """Where ``nnosc train`` starts: the config, the output folder, the controller (``None``: a new one),
+    the first pass to run, the passes' metrics so far and the plant's random state (``None``: fresh)."""
+
+    cfg: ExperimentConfig
+    out: Path
+    controller: TaskSpaceController | None
+    start: int
+    history: list[dict[str, Any]]
+    rng: Any
+
+
+def _new_run(args) -> _TrainRun:
+    """A new run of ``--config`` into ``--out`` (default ``runs/<name>``), which must not hold one."""
+    from torch_nnosc.workflow.config import load_config
+
+    cfg = load_config(args.config, args.set, robot=args.robot)
+    out = Path(args.out) if args.out else Path("runs") / cfg.name
+    if (out / "last.pt").exists():
+        raise ConfigError(f"{out / 'last.pt'} exists: use --resume to continue it or --out for a new folder")
+    if cfg.warmup.passes < 1:
+        raise ConfigError(f"warmup.passes: {cfg.warmup.passes}: nothing to train (at least 1)")
+    return _TrainRun(cfg, out, None, 0, [], None)
+
+
+def _resumed_run(args) -> _TrainRun:
+    """The run saved in ``--out DIR/last.pt``, from the pass after its last one (``--set`` applied)."""
+    from torch_nnosc.workflow.checkpoint import load_controller
+
+    if args.out is None:
+        raise ConfigError("--resume needs --out DIR (the folder holding last.pt)")
+    out = Path(args.out)
+    if args.config is not None:
+        log.warning(
+            "--resume uses the config saved in %s; --config %s is ignored (use --set to change keys)",
+            out / "last.pt",
+            args.config,
+        )
+    if not (out / "last.pt").exists():
+        raise ConfigError(
+            f"--resume: no checkpoint {out / 'last.pt'} to resume (no pass has finished in {out} yet: "
+            "start the run again without --resume)"
+        )
+    controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
+    if args.robot is not None and args.robot != ckpt.get("robot", cfg.robot.model):
+        raise ConfigError(f"--robot {args.robot}: {out / 'last.pt'} was trained on {ckpt.get('robot')}")
+    start = int(ckpt["pass_index"]) + 1
+    if start >= cfg.warmup.passes:
+        raise ConfigError(
+            f"warmup.passes: {out / 'last.pt'} has done {start} of warmup.passes = {cfg.warmup.passes}: "
+            f"nothing to resume (--set warmup.passes=N with N > {start} adds passes)"
+        )
+    return _TrainRun(cfg, out, controller, start, list(ckpt.get("metrics") or []), ckpt.get("plant_rng"))
+
+
+def _train_logger(cfg: ExperimentConfig, out: Path, purge_step: int | None) -> RunLogger:
+    """TensorBoard in ``out/tb`` (a resumed run drops the events from ``purge_step`` on), or none."""
+    from torch_nnosc.workflow.logger import NullLogger, TensorBoardLogger
+
+    return TensorBoardLogger(out / "tb", purge_step=purge_step) if cfg.logging.tensorboard else NullLogger()
+
+
+def _checkpoint_writer(
+    exp: Experiment, out: Path, history: list[dict[str, Any]], bar: _Bar
+) -> Callable[[int, RunRecord], None]:
+    """``on_pass(i, record)`` of the warm-up: the pass's line and ``metrics.json``, and for a good pass
+    ``last.pt`` and ``pass_XX.pt`` (a diverged pass's weights are not saved)."""
+    from torch_nnosc._io import atomic_write_json
+    from torch_nnosc._machine import describe
+    from torch_nnosc.workflow.checkpoint import save_checkpoint
+    from torch_nnosc.workflow.config import config_to_dict
+
+    cfg = exp.cfg
     machine = describe()  # the passes' maxima depend on the CPU (README, "On the printed digits")
 
-    def on_pass(i, rec):
+    def on_pass(i: int, rec: RunRecord) -> None:
         bar.close()
         history.append(rec.metrics.to_dict())
         atomic_write_json(out / "metrics.json", {"config": config_to_dict(cfg), "passes": history, "machine": machine})
@@ -212,17 +285,15 @@ def cmd_train(args) -> int:
         save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
         save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
 
-    try:
-        _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
-        records = exp.warmup(start_pass=start, logger=logger, on_pass=on_pass, progress_factory=bar.factory(cfg.name))
-    except KeyboardInterrupt:
-        bar.close()
-        logger.close()
-        last = out / "last.pt"
-        log.error("interrupted; last good checkpoint: %s", last if last.exists() else "none yet")
-        return EXIT_INTERRUPTED
-    finally:
-        bar.close()
+    return on_pass
+
+
+def _close_training(
+    logger: RunLogger, cfg: ExperimentConfig, out: Path, history: list[dict[str, Any]], wall0: float
+) -> None:
+    """The last pass's metrics as TensorBoard hparams, the logger closed, and where everything is."""
+    from torch_nnosc.workflow.experiment import RunMetrics
+
     if history:
         m = RunMetrics.from_dict(history[-1])
         logger.hparams(
@@ -238,7 +309,6 @@ def cmd_train(args) -> int:
         out / "metrics.json",
         f", TensorBoard: tensorboard --logdir {out}" if cfg.logging.tensorboard else "",
     )
-    return EXIT_OK if all(r.metrics.status == "ok" for r in records) else EXIT_DIVERGED
 
 
 # --- eval ---------------------------------------------------------------------------------------
@@ -256,24 +326,18 @@ def _model_line(label: str, e: dict) -> None:
 
 
 def cmd_eval(args) -> int:
+    """``nnosc eval``: a measured run of a checkpoint's controller (with ``--no-adapt`` frozen, beside an
+    adaptive run of the same weights): the table, ``metrics.json`` and the figures."""
     from torch_nnosc._io import atomic_write_json, ensure_dir, ensure_file_target
-    from torch_nnosc._machine import describe
-    from torch_nnosc.workflow.checkpoint import load_controller
-    from torch_nnosc.workflow.config import config_to_dict
-    from torch_nnosc.workflow.experiment import Experiment, format_table1, table_row
+    from torch_nnosc.workflow.experiment import Experiment
     from torch_nnosc.workflow.logger import NullLogger, TensorBoardLogger
     from torch_nnosc.workflow.plots import save_run_figures
 
     ckpt_path = Path(args.checkpoint)
     out = Path(args.out) if args.out else ckpt_path.parent / "eval"
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
-    controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
-    if args.robot is not None and args.robot != ckpt.get("robot"):
-        raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {ckpt.get('robot')}")
-    # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
-    # loaded now so that both runs see the same file
-    beside = args.no_adapt and cfg.controller.type != "lagrangian"
-    live = load_controller(ckpt_path, adapt=True, overrides=args.set)[0] if beside else None
+    controller, live, ckpt, cfg = _eval_controllers(args, ckpt_path)
+    beside = live is not None
     ensure_dir(out)
     exp = Experiment(cfg, controller)
     exp_live = Experiment(cfg, live) if live is not None else None
@@ -304,10 +368,41 @@ def cmd_eval(args) -> int:
     finally:
         bar.close()
         logger.close()
+    compared = _eval_report(cfg, exp.plant.robot.name, m, adaptive, beside)
+    metrics = _eval_summary(args, ckpt_path, ckpt, cfg, m, adaptive, compared)
+    atomic_write_json(out / "metrics.json", metrics)
+    if json_path is not None:
+        atomic_write_json(json_path, metrics)
+    figures = save_run_figures(rec, out, f"{cfg.name}, measured run" + (" (frozen weights)" if args.no_adapt else ""))
+    log.info("wrote %s and %s in %s", out / "metrics.json", ", ".join(p.name for p in figures), out)
+    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED  # the comparison run's divergence is logged above
+
+
+def _eval_controllers(
+    args, ckpt_path: Path
+) -> tuple[TaskSpaceController, TaskSpaceController | None, dict, ExperimentConfig]:
+    """The checkpoint's controller (adaptive, or frozen with ``--no-adapt``), the adaptive one reported
+    beside a frozen learning controller (else ``None``), the checkpoint and its config."""
+    from torch_nnosc.workflow.checkpoint import load_controller
+
+    controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
+    if args.robot is not None and args.robot != ckpt.get("robot"):
+        raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {ckpt.get('robot')}")
+    # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
+    # loaded now so that both runs see the same file
+    beside = args.no_adapt and cfg.controller.type != "lagrangian"
+    live = load_controller(ckpt_path, adapt=True, overrides=args.set)[0] if beside else None
+    return controller, live, ckpt, cfg
+
+
+def _eval_report(cfg: ExperimentConfig, robot: str, m: RunMetrics, adaptive: RunMetrics | None, beside: bool) -> bool:
+    """The table of the run (and of the adaptive run beside it), the frozen / adaptive ratio, and each
+    run's failure, warnings and model comparison; whether the ratio could be taken."""
+    from torch_nnosc.workflow.experiment import format_table1, table_row
 
     def row(metrics, label=None):
         entry = {
-            **table_row(cfg.controller.type, exp.plant.robot.name, metrics),
+            **table_row(cfg.controller.type, robot, metrics),
             "measured": {"warnings": metrics.warnings, "saturation_fraction": metrics.saturation_fraction},
         }
         return {**entry, "label": label} if label else entry
@@ -317,22 +412,33 @@ def cmd_eval(args) -> int:
         rows[f"{cfg.name} adaptive"] = row(adaptive, "adaptive (same weights)")
     print(format_table1({"controllers": rows}))
     compared = adaptive is not None and adaptive.status == "ok" and adaptive.max_pos_mm > 0
-    if compared:
+    if compared and adaptive is not None:
         log.info(
             "frozen / adaptive max |e_pos|: %.2f (%.2f mm / %.2f mm)",
             m.max_pos_mm / adaptive.max_pos_mm,
             m.max_pos_mm,
             adaptive.max_pos_mm,
         )
-    for name, metrics in (("", m), ("adaptive run: ", adaptive)):
-        if metrics is None:
+    for name, run_metrics in (("", m), ("adaptive run: ", adaptive)):
+        if run_metrics is None:
             continue
-        if metrics.status != "ok":
-            log.error("%srun %s: %s", name, metrics.status, metrics.message)
-        for warning in metrics.warnings:
+        if run_metrics.status != "ok":
+            log.error("%srun %s: %s", name, run_metrics.status, run_metrics.message)
+        for warning in run_metrics.warnings:
             log.warning("%sWARNING: %s", name, warning)
-        if metrics.model_error:
-            _model_line("frozen run: " if (beside and not name) else name, metrics.model_error)
+        if run_metrics.model_error:
+            _model_line("frozen run: " if (beside and not name) else name, run_metrics.model_error)
+    return compared
+
+
+def _eval_summary(
+    args, ckpt_path: Path, ckpt: dict, cfg: ExperimentConfig, m: RunMetrics, adaptive: RunMetrics | None, compared: bool
+) -> dict[str, Any]:
+    """What ``metrics.json`` (and ``--json``) hold: the run's metrics (and the adaptive run's), the
+    config, the machine and the checkpoint's identification."""
+    from torch_nnosc._machine import describe
+    from torch_nnosc.workflow.config import config_to_dict
+
     metrics = {
         "checkpoint": str(ckpt_path),
         "adapt": not args.no_adapt,
@@ -345,12 +451,7 @@ def cmd_eval(args) -> int:
         metrics["frozen_over_adaptive"] = m.max_pos_mm / adaptive.max_pos_mm if compared else None
     if ckpt.get("identification"):
         metrics["identification"] = ckpt["identification"]
-    atomic_write_json(out / "metrics.json", metrics)
-    if json_path is not None:
-        atomic_write_json(json_path, metrics)
-    figures = save_run_figures(rec, out, f"{cfg.name}, measured run" + (" (frozen weights)" if args.no_adapt else ""))
-    log.info("wrote %s and %s in %s", out / "metrics.json", ", ".join(p.name for p in figures), out)
-    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED  # the comparison run's divergence is logged above
+    return metrics
 
 
 # --- identify -----------------------------------------------------------------------------------
@@ -474,7 +575,9 @@ def cmd_tune(args) -> int:
 
     cfg = load_config(args.config, args.set, robot=args.robot)
     given = {item.split("=", 1)[0].strip() for item in args.set or []}
-    passes, seconds = (None if key in given else default for key, default in _TUNE_WARMUP)
+    (passes_key, passes_default), (seconds_key, seconds_default) = _TUNE_WARMUP
+    passes = None if passes_key in given else passes_default
+    seconds = None if seconds_key in given else seconds_default
     ranges = dict(parse_range(item) for item in args.range or [])
     settings = TuneSettings(
         trials=args.trials,
@@ -587,7 +690,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    robots = options(EmbeddedRobot)
+    """The ``nnosc`` command line: the global options, then one sub-command parser each."""
     p = _Parser(
         prog="nnosc",
         description="NN adaptive operational-space control of a simulated arm "
@@ -596,6 +699,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = _common_options()
+    for add in (_add_train, _add_eval, _add_identify, _add_compare, _add_tune):
+        add(sub, common)
+
+    doc = sub.add_parser(
+        "doctor", help="what a bug report needs: versions, CPU, compiled step and C helper here, the cache"
+    )
+    doc.add_argument("--json", action="store_true", help="print the report as JSON")
+    doc.set_defaults(func=cmd_doctor)
+    return p
+
+
+def _common_options() -> _Parser:
+    """The options every sub-command takes: ``--set``, ``--robot``, ``--quiet``."""
+    robots = options(EmbeddedRobot)
     common = _Parser(add_help=False)
     common.add_argument(
         "--set",
@@ -610,7 +728,11 @@ def _parser() -> argparse.ArgumentParser:
         help=f"{' | '.join(robots)} | path/to/model.xml|.urdf (default: the config's, puma560)",
     )
     common.add_argument("--quiet", action="store_true", help="no progress bars")
+    return common
 
+
+def _add_train(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc train``: the warm-up passes and their checkpoints."""
     t = sub.add_parser("train", parents=[common], help="run the warm-up passes and save checkpoints")
     t.add_argument(
         "--config",
@@ -621,6 +743,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run saved in --out DIR/last.pt")
     t.set_defaults(func=cmd_train)
 
+
+def _add_eval(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc eval``: a measured run from a checkpoint."""
     e = sub.add_parser("eval", parents=[common], help="measured run with saved weights; metrics and figures")
     e.add_argument("--checkpoint", required=True, help="a checkpoint written by nnosc train")
     e.add_argument("--out", help="output folder (default: <checkpoint folder>/eval)")
@@ -632,6 +757,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--json", help="also write the metrics to this JSON file")
     e.set_defaults(func=cmd_eval)
 
+
+def _add_identify(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc identify``: the refit of ĝx and τ̂x from a checkpoint."""
     d = sub.add_parser(
         "identify",
         parents=[common],
@@ -652,6 +780,9 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--json", help="also write the fit report and the logged runs' metrics to this JSON file")
     d.set_defaults(func=cmd_identify)
 
+
+def _add_compare(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc compare``: Table 1."""
     c = sub.add_parser("compare", parents=[common], help="Table 1: all three controllers beside the paper")
     c.add_argument("--passes", type=_positive_int, help="warm-up passes (default 5)")
     c.add_argument("--seconds", type=_positive_float, help="length of each pass and of the measured run (default 60)")
@@ -682,6 +813,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--all", action="store_true", help="with --config: also run the other controllers' presets")
     c.set_defaults(func=cmd_compare)
 
+
+def _add_tune(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc tune``: the gain search."""
     u = sub.add_parser(
         "tune",
         parents=[common],
@@ -718,7 +852,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     u.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     u.set_defaults(func=cmd_tune)
-    return p
+
+
+def cmd_doctor(args) -> int:
+    from torch_nnosc.cli.doctor import run
+
+    return run(args.json)
 
 
 def _configure_logging(verbose: bool) -> None:
@@ -743,7 +882,7 @@ class _Interrupts:
 
     def __init__(self, prog: str):
         self.line = f"{prog}: interrupted\n".encode()
-        self.previous = None
+        self.previous: Callable[[int, FrameType | None], Any] | int | None = None
 
     def __enter__(self):
         main_thread = threading.current_thread() is threading.main_thread()
@@ -751,7 +890,7 @@ class _Interrupts:
             self.previous = signal.signal(signal.SIGINT, self._exit_now)
         return self
 
-    def _exit_now(self, signum, frame):
+    def _exit_now(self, signum: int, frame: FrameType | None) -> None:
         try:
             sys.stderr.flush()
             os.write(2, self.line)
@@ -762,7 +901,7 @@ class _Interrupts:
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
             self.previous = None

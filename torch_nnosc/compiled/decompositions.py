@@ -49,22 +49,22 @@ def cholesky_ex_unrolled(
     if upper:  # factor Uᵀ U from the upper triangle: the lower factor of Aᵀ, transposed
         A = A.transpose(-1, -2)
     a = [[A[..., i, j] for j in range(m)] for i in range(m)]
-    L: list[list[torch.Tensor | None]] = [[None] * m for _ in range(m)]
+    L: dict[tuple[int, int], torch.Tensor] = {}  # L[i, j], j <= i
     info = torch.zeros(A.shape[:-2], dtype=torch.int32, device=A.device)
     for j in range(m):
         d = a[j][j]
         for k in range(j):
-            d = d - L[j][k] * L[j][k]
+            d = d - L[j, k] * L[j, k]
         info = torch.where((info == 0) & ~(d > 0), torch.full_like(info, j + 1), info)
         pivot = torch.sqrt(d)
-        L[j][j] = pivot
+        L[j, j] = pivot
         for i in range(j + 1, m):
             s = a[i][j]
             for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s / pivot
+                s = s - L[i, k] * L[j, k]
+            L[i, j] = s / pivot
     zero = torch.zeros_like(a[0][0])
-    out = _matrix([[L[i][j] if j <= i else zero for j in range(m)] for i in range(m)])
+    out = _matrix([[L[i, j] if j <= i else zero for j in range(m)] for i in range(m)])
     return (out.transpose(-1, -2) if upper else out), info
 
 
@@ -78,22 +78,22 @@ def cholesky_inverse_unrolled(L: torch.Tensor, upper: bool = False) -> torch.Ten
         L = L.transpose(-1, -2)
     m = L.shape[-1]
     ell = [[L[..., i, j] for j in range(m)] for i in range(m)]
-    X: list[list[torch.Tensor | None]] = [[None] * m for _ in range(m)]  # X[i][j], j <= i
+    X: dict[tuple[int, int], torch.Tensor] = {}  # X[i, j], j <= i
     for i in range(m):
-        X[i][i] = 1.0 / ell[i][i]
+        X[i, i] = 1.0 / ell[i][i]
         for j in range(i):
-            s = ell[i][j] * X[j][j]
+            s = ell[i][j] * X[j, j]
             for k in range(j + 1, i):
-                s = s + ell[i][k] * X[k][j]
-            X[i][j] = -s * X[i][i]
-    inv: list[list[torch.Tensor | None]] = [[None] * m for _ in range(m)]
+                s = s + ell[i][k] * X[k, j]
+            X[i, j] = -s * X[i, i]
+    inv: dict[tuple[int, int], torch.Tensor] = {}
     for i in range(m):
         for j in range(i + 1):
-            s = X[i][i] * X[i][j]
+            s = X[i, i] * X[i, j]
             for k in range(i + 1, m):
-                s = s + X[k][i] * X[k][j]
-            inv[i][j] = inv[j][i] = s
-    return _matrix(inv)
+                s = s + X[k, i] * X[k, j]
+            inv[i, j] = inv[j, i] = s
+    return _matrix([[inv[i, j] for j in range(m)] for i in range(m)])
 
 
 _CUMSUM_UNROLL_MAX = 32

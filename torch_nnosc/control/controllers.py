@@ -8,6 +8,10 @@ All three share one call shape and see only what an encoder-only robot gives:
 
 None of them receives the plant's true velocity, its friction or its payload. The NN
 controllers adapt their weights every call while ``controller.adapt`` is true (default).
+``.train()`` and ``.eval()`` do not change that: adaptation is the controller's online law, not
+a training phase (a deployed controller keeps adapting after ``.eval()``); freeze the weights with
+``controller.adapt = False``. No gradient is recorded either way: the laws are explicit tensor
+code, and the step runs under ``torch.no_grad()``.
 
 Each call runs one pure *step function* of tensors — state and gains in, torques, new state and
 signals out — and its flags: a non-finite reading, a Jacobian near a singularity, a non-finite
@@ -15,10 +19,14 @@ torque or state. The same call then commits the new state into the state buffers
 only if no robot was flagged (or, for a batch run with ``hold_failed_rows``, in the robots that were
 not). ``forward`` then raises for a flag — :class:`~torch_nnosc.errors.NonFiniteError` for a
 non-finite reading, torque or state, :class:`~torch_nnosc.errors.SingularityError` near a
-singularity — and in every case the weights and the observer are left as they were. With
-``compile=True`` the step is compiled ahead of time (AOTInductor, see :mod:`torch_nnosc.compiled.kernel`);
-eagerly it computes the same. :attr:`~TaskSpaceController.last` keeps the step's signals for
-logging and tests.
+singularity — and in every case the weights and the observer are left as they were. The
+constructors default to ``compile=False``: the step runs eagerly (about 2.5 ms per call at B = 1).
+With ``compile=True`` the first call compiles the step ahead of time (AOTInductor, see
+:mod:`torch_nnosc.compiled.kernel`; 20-60 s the first time a configuration runs on a machine,
+then loaded from the cache in well under a second) and later calls take tens of µs; the
+configs' ``controller.compile`` (default true) does the same for ``nnosc`` and
+:func:`~torch_nnosc.workflow.checkpoint.load_controller`. Both compute the same torques.
+:attr:`~TaskSpaceController.last` keeps the step's signals for logging and tests.
 
 Every gain may differ per robot (a leading batch dimension, see :mod:`torch_nnosc.control.specs`).
 
@@ -32,14 +40,15 @@ The Lagrangian baseline knows M(q) and uses the dynamically consistent one, ``I 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeGuard, cast
 
 import torch
 from torch import nn
 
-from torch_nnosc._checks import as_batch, finite_number, gain_tensor, positive_int
-from torch_nnosc.choices import ControllerType
+from torch_nnosc._checks import TensorLike, as_batch, finite_number, gain_tensor, positive_int
+from torch_nnosc.choices import BoundMode, ControllerType, InitMode
 from torch_nnosc.compiled.kernel import Kernel
 from torch_nnosc.control.filters import BackwardDifferenceFilter, filter_step
 from torch_nnosc.control.laws import AdaptationGains, euler_step, filtered_laws_eq124_131, observer_laws_eq71_78
@@ -86,21 +95,24 @@ class _Static:
     slope: float = 1.0
     task_velocity_scale: float = 0.25
     joint_velocity_scale: float = 0.5
-    bound_mode: str = "stop"
+    bound_mode: BoundMode = "stop"
 
 
 # --- the step functions (pure) --------------------------------------------------------------------
-def _flags(sigma, eps, inputs, outputs) -> torch.Tensor:
+def _flags(
+    sigma: torch.Tensor, eps: float, inputs: Sequence[torch.Tensor], outputs: Sequence[torch.Tensor]
+) -> torch.Tensor:
     """``(B,)`` int: 1 non-finite input, 2 ``σ̲ < ε``, 4 non-finite output (bits combined)."""
 
-    def finite(tensors):
+    def finite(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
         # x·0 is 0 for a finite x and NaN for ±inf or NaN, so one sum per row holds the verdict of
         # all its entries: a multiply and an add per entry, where isfinite().all() costs mask
         # conversions (the check reads every output, the new weights included)
-        total = None
+        total: torch.Tensor | None = None
         for t in tensors:
             row = (t.reshape(t.shape[0], -1) * 0.0).sum(dim=1)
             total = row if total is None else total + row
+        assert total is not None  # the step always checks some tensors
         return torch.isfinite(total)
 
     B = sigma.shape[0]
@@ -112,7 +124,15 @@ def _flags(sigma, eps, inputs, outputs) -> torch.Tensor:
     )
 
 
-def _null_space_torque(J, J_inv, q, qd_f, Kp, Kv, q_home):
+def _null_space_torque(
+    J: torch.Tensor,
+    J_inv: torch.Tensor,
+    q: torch.Tensor,
+    qd_f: torch.Tensor,
+    Kp: torch.Tensor,
+    Kv: torch.Tensor,
+    q_home: torch.Tensor,
+) -> torch.Tensor:
     """Kinematic null-space posture torque ``(I − J⁺J)(Kp (q_home − q) − Kv q̇_f) (B, n)``."""
     tau0 = Kp * (q_home - q) - Kv * qd_f
     return tau0 - (J_inv @ (J @ tau0.unsqueeze(-1))).squeeze(-1)  # I − J⁺J = I − Jᵀ J⁺ᵀ (symmetric)
@@ -319,6 +339,9 @@ class TaskSpaceController(nn.Module):
 
     CONTROLLER_TYPE: ClassVar[ControllerType]
     SIGNALS: ClassVar[tuple[str, ...]]
+    # the constructor's flag, an attribute that shadows nn.Module.compile() (a method) on purpose
+    compile: bool  # type: ignore[assignment]
+    held_rows: torch.Tensor  # (B,) bool buffer
 
     def __init__(
         self,
@@ -326,7 +349,7 @@ class TaskSpaceController(nn.Module):
         dt: float,
         batch_size: int,
         dtype: torch.dtype,
-        device,
+        device: torch.device | str | None,
         min_singular_value: float,
         compile: bool,
         null_space: NullSpaceGains,
@@ -346,6 +369,7 @@ class TaskSpaceController(nn.Module):
         self._active: Kernel | None = None  # the kernel for the current adapt / dtype / device
         self._state_slots: list[tuple[nn.Module, str, str]] = []  # (module, buffer, kernel name)
         self._param_slots: list[tuple[nn.Module, str, str]] = []
+        self._slot_shapes: dict[str, tuple[int, ...]] = {}  # kernel name -> the shape the step is built for
         self._kernels: dict[tuple, Kernel] = {}
         # batch runs (a gain search): a robot whose step fails is held (zero torque, state kept)
         # instead of raising for the whole batch; held_rows (B,) says which ever were
@@ -362,18 +386,54 @@ class TaskSpaceController(nn.Module):
             self.posture_filter = BackwardDifferenceFilter(
                 n, self.dt, null_space.filter.cutoff_hz, null_space.filter.order, B, dtype, device
             )
-            kw = dict(dtype=dtype, device=device)
-            self.register_buffer("ns_Kp", gain_tensor(null_space.Kp, "null_space.Kp", B, n, allow_zero=True, **kw))
-            self.register_buffer("ns_Kv", gain_tensor(null_space.Kv, "null_space.Kv", B, n, allow_zero=True, **kw))
+            for name, value in (("ns_Kp", null_space.Kp), ("ns_Kv", null_space.Kv)):
+                gain = gain_tensor(value, f"null_space.{name[3:]}", B, n, dtype=dtype, device=device, allow_zero=True)
+                self.register_buffer(name, gain)
             home = torch.as_tensor(self.robot.keyframe("home"), dtype=dtype, device=device)
             self.register_buffer("q_home", home.expand(B, n).clone())
 
     # --- slots: which buffers the step reads and writes ---------------------------------------
     def _state(self, module: nn.Module, buffer: str, name: str) -> None:
         self._state_slots.append((module, buffer, name))
+        self._slot_shapes[f"{name}"] = tuple(cast(torch.Tensor, module._buffers[buffer]).shape)
 
     def _param(self, module: nn.Module, buffer: str, name: str) -> None:
         self._param_slots.append((module, buffer, name))
+        self._slot_shapes[f"{name}"] = tuple(cast(torch.Tensor, module._buffers[buffer]).shape)
+
+    def _step_buffers(self) -> list[torch.Tensor]:
+        """The state and parameter buffers the step reads (and the state ones it updates in place),
+        as the step was built for them. The compiled step reads each with the contiguous layout and
+        the shape it was exported with: a buffer re-assigned since the last call (``load_state_dict
+        (assign=True)``, ``controller.l_D = ...``) is checked first, copied to a contiguous tensor of
+        its own if it is not one, and refused (:class:`ShapeError`) if its shape, dtype or device
+        differ. Unchanged buffers cost one identity comparison per call."""
+        slots = (*self._state_slots, *self._param_slots)
+        # registered tensors (a None buffer is refused below); cast by name: no typing work per call
+        buffers = cast("list[torch.Tensor]", [m._buffers[b] for m, b, _ in slots])
+        if tuple(map(id, buffers)) == self.__dict__.get("_checked_ids"):
+            return buffers
+        kinds = self.__dict__.get("_slot_kinds")  # (dtype, device) per slot, as built or moved by .to()
+        for i, (module, name, kernel_name) in enumerate(slots):
+            t = buffers[i]
+            where = f"{type(module).__name__}.{name}"
+            if not isinstance(t, torch.Tensor):
+                raise ShapeError(f"{where}: expected a tensor, got {type(t).__name__}")
+            if tuple(t.shape) != self._slot_shapes[kernel_name]:
+                raise ShapeError(
+                    f"{where}: the step is built for shape {self._slot_shapes[kernel_name]}, got {tuple(t.shape)}"
+                )
+            if kinds is not None and (t.dtype, t.device) != kinds[i]:
+                raise ShapeError(
+                    f"{where}: the step is built for {kinds[i][0]} on {kinds[i][1]}, got {t.dtype} on {t.device}"
+                )
+            if not t.is_contiguous():
+                module._buffers[name] = buffers[i] = t.contiguous()
+        if kinds is None:
+            self.__dict__["_slot_kinds"] = [(t.dtype, t.device) for t in buffers]
+        self.__dict__["_checked_ids"] = tuple(map(id, buffers))
+        self.__dict__["_checked_refs"] = buffers  # keeps the ids above from being reused
+        return buffers
 
     def _add_posture_slots(self, with_filter_state: bool) -> None:
         if not self.robot.is_redundant:
@@ -430,10 +490,11 @@ class TaskSpaceController(nn.Module):
 
     def _apply(self, fn, recurse=True):
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
-        self.__dict__.pop("_input_spec_cached", None)
+        for cached in ("_input_spec_cached", "_slot_kinds", "_checked_ids", "_checked_refs"):
+            self.__dict__.pop(cached, None)
         return super()._apply(fn, recurse)
 
-    def _inputs_ready(self, q, target) -> bool:
+    def _inputs_ready(self, q: TensorLike, target: TaskTarget) -> TypeGuard[torch.Tensor]:
         """Whether ``forward`` can hand its inputs to the kernel as they are: ``q`` and the four
         fields of a :class:`TaskTarget` contiguous tensors of the controller's dtype, device and
         shapes (the target of one batch, 1 or B). A few attribute reads per tensor: the general
@@ -471,7 +532,8 @@ class TaskSpaceController(nn.Module):
         :meth:`signal_shapes`), for logging and tests: views (not contiguous: ``.reshape``, not
         ``.view``) of one tensor the call returned, which later calls leave as it is. Empty before
         the first call."""
-        if self._last_views is None:
+        views = self._last_views
+        if views is None:
             packed = self._last_packed
             if packed is None:
                 return {}
@@ -481,7 +543,7 @@ class TaskSpaceController(nn.Module):
                 views[name] = packed[:, start : start + width].unflatten(1, shape) if shape else packed[:, start]
                 start += width
             self.__dict__["_last_views"] = views
-        return dict(self._last_views)
+        return dict(views)
 
     @property
     def compiled(self) -> bool:
@@ -504,11 +566,10 @@ class TaskSpaceController(nn.Module):
                 target = TaskTarget(*target)
             else:
                 raise ShapeError("target must be a TaskTarget(p, R, xd_dot, xd_ddot)")
-        kw = dict(dtype=self.dtype, device=self.device, finite=False)
-        B = self.batch_size
+        dtype, device, B = self.dtype, self.device, self.batch_size
 
-        def fit(x, name, width):
-            x = as_batch(x, name, width, **kw)
+        def fit(x: TensorLike, name: str, width: int | tuple[int, ...]) -> torch.Tensor:
+            x = as_batch(x, name, width, dtype=dtype, device=device, finite=False)
             if x.shape[0] not in (1, B):
                 raise ShapeError(f"{name}: expected batch {B} (or 1), got {x.shape[0]}")
             return x if x.is_contiguous() else x.contiguous()
@@ -523,7 +584,7 @@ class TaskSpaceController(nn.Module):
             parts = [x.expand(B, *x.shape[1:]).contiguous() for x in parts]
         return TaskTarget(*parts)
 
-    def forward(self, q_measured, target: TaskTarget) -> torch.Tensor:
+    def forward(self, q_measured: TensorLike, target: TaskTarget) -> torch.Tensor:
         """Joint torques ``(B, n) [N m]`` for the encoder reading ``q_measured (B, n) [rad]`` and the
         desired point ``target`` (pose, ``ẋd``, ``ẍd``; batch B or 1).
 
@@ -552,13 +613,12 @@ class TaskSpaceController(nn.Module):
         or 1) must already be contiguous tensors of the controller's dtype and device (as
         ``forward`` makes them). For loops that prepare their inputs once; no conversion here,
         the same checks of the step's flags and the same errors."""
-        state = [m._buffers[b] for m, b, _ in self._state_slots]
-        params = [m._buffers[b] for m, b, _ in self._param_slots]
-        hold = self._buffers["_hold_on" if self.hold_failed_rows else "_hold_off"]
+        buffers = self._step_buffers()
+        hold = cast("torch.Tensor", self._buffers["_hold_on" if self.hold_failed_rows else "_hold_off"])
         # the only argument shape that varies between calls is the target's batch (1 or B); the
         # step commits its new state into `state` itself (none of it when a row failed, unless
         # held: then the rows that did not)
-        tau, packed, flags, failed = self._kernel()(target.p.shape[0], q, *target, hold, *state, *params)
+        tau, packed, flags, failed = self._kernel()(target.p.shape[0], q, *target, hold, *buffers)
         if failed:
             if not self.hold_failed_rows:
                 self._raise_for(flags, q, target)
@@ -620,14 +680,14 @@ class _NNController(TaskSpaceController):
 
     def __init__(
         self,
-        robot,
-        dt,
-        batch_size,
-        dtype,
-        device,
-        min_singular_value,
-        compile,
-        null_space,
+        robot: RobotDescription | None,
+        dt: float,
+        batch_size: int,
+        dtype: torch.dtype,
+        device: torch.device | str | None,
+        min_singular_value: float,
+        compile: bool,
+        null_space: NullSpaceGains,
         networks: NetworkSpec,
         adapt: bool,
     ):
@@ -646,7 +706,7 @@ class _NNController(TaskSpaceController):
             dtype,
             device,
         )
-        self.gains = nn.ModuleDict({t: AdaptationGains(self.networks.nets[t], networks.gains[t], t) for t in NETWORKS})
+        self.gains = nn.ModuleDict({t: AdaptationGains(self.networks.net(t), networks.gains[t], t) for t in NETWORKS})
         self._adapt = bool(adapt)
 
     @property
@@ -692,9 +752,9 @@ class _NNController(TaskSpaceController):
             return None
         return TermOutputs(last["M_hat"], last["B_hat"], last["g_hat"], last["tau_hat"], {})
 
-    def reset_weights(self, init: str = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
-        for i, net in enumerate(self.networks.nets.values()):
-            net.reset_weights(init, init_scale, seed + i)
+    def reset_weights(self, init: InitMode = "zero", init_scale: float = 0.1, seed: int = 0) -> None:
+        for i, t in enumerate(self.networks.TERMS):  # the order of networks.nets
+            self.networks.net(t).reset_weights(init, init_scale, seed + i)
 
 
 class NNObserverController(_NNController):
@@ -725,7 +785,7 @@ class NNObserverController(_NNController):
         adapt: run the update laws; compile: compile the step ahead of time.
 
     The tuned values are the presets ``configs/<robot>/nn_observer.yaml``; build one with
-    ``torch_nnosc.build_controller(torch_nnosc.load_config("nn_observer"))``.
+    ``torch_nnosc.workflow.build.build_controller(torch_nnosc.workflow.config.load_config("nn_observer"))``.
     """
 
     CONTROLLER_TYPE = "nn_observer"
@@ -761,7 +821,7 @@ class NNObserverController(_NNController):
         adapt: bool = True,
         compile: bool = False,
         dtype: torch.dtype = torch.float64,
-        device=None,
+        device: torch.device | str | None = None,
     ):
         gains = ObserverGains() if gains is None else gains
         super().__init__(
@@ -776,8 +836,8 @@ class NNObserverController(_NNController):
             NetworkSpec() if networks is None else networks,
             adapt,
         )
-        kw = dict(dtype=dtype, device=device)
-        self.register_buffer("lambda_1", gain_tensor(gains.lambda_1, "lambda_1", self.batch_size, 6, **kw))
+        lambda_1 = gain_tensor(gains.lambda_1, "lambda_1", self.batch_size, 6, dtype=dtype, device=device)
+        self.register_buffer("lambda_1", lambda_1)
         self.observer = VelocityObserver(self.n_dof, gains, self.batch_size, dtype, device)
         self._add_network_slots()
         obs = self.observer
@@ -842,7 +902,7 @@ class NNFilteredController(_NNController):
         adapt: bool = True,
         compile: bool = False,
         dtype: torch.dtype = torch.float64,
-        device=None,
+        device: torch.device | str | None = None,
     ):
         gains = FilteredGains() if gains is None else gains
         filter = FilterSpec() if filter is None else filter
@@ -915,7 +975,7 @@ class LagrangianController(TaskSpaceController):
         min_singular_value: float = 1e-3,
         compile: bool = False,
         dtype: torch.dtype = torch.float64,
-        device=None,
+        device: torch.device | str | None = None,
     ):
         gains = LagrangianGains() if gains is None else gains
         filter = FilterSpec(cutoff_hz=20.0, order=2) if filter is None else filter
@@ -930,9 +990,8 @@ class LagrangianController(TaskSpaceController):
             NullSpaceGains() if null_space is None else null_space,
         )
         self.dynamics = RigidBodyDynamics(self.robot, dtype=dtype, device=device)
-        kw = dict(dtype=dtype, device=device)
-        self.register_buffer("Kp", gain_tensor(gains.Kp, "Kp", self.batch_size, 6, **kw))
-        self.register_buffer("Kv", gain_tensor(gains.Kv, "Kv", self.batch_size, 6, **kw))
+        self.register_buffer("Kp", gain_tensor(gains.Kp, "Kp", self.batch_size, 6, dtype=dtype, device=device))
+        self.register_buffer("Kv", gain_tensor(gains.Kv, "Kv", self.batch_size, 6, dtype=dtype, device=device))
         self.velocity_filter = BackwardDifferenceFilter(
             self.n_dof, self.dt, filter.cutoff_hz, filter.order, self.batch_size, dtype, device
         )

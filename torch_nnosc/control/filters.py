@@ -23,6 +23,7 @@ from torch import nn
 
 from torch_nnosc._checks import finite_number, gain_tensor, positive_int
 from torch_nnosc.choices import FilterOrder, check_choice
+from torch_nnosc.control.specs import GainValue
 from torch_nnosc.errors import ConfigError
 
 __all__ = ["BackwardDifferenceFilter", "filter_step", "filter_alpha"]
@@ -59,11 +60,16 @@ def filter_step(
 class BackwardDifferenceFilter(nn.Module):
     """Backward difference of ``q (B, n) [rad]`` followed by a low-pass filter; outputs ``[rad/s]``."""
 
+    alpha: torch.Tensor  # (B, 1) buffers: the smoothing factor ...
+    q_prev: torch.Tensor  # (B, n) ... and the state: the last reading, each section's output, a flag
+    stages: torch.Tensor  # (order, B, n)
+    initialized: torch.Tensor  # (B,)
+
     def __init__(
         self,
         n: int,
         dt: float,
-        cutoff_hz,
+        cutoff_hz: GainValue,
         order: FilterOrder = 2,
         batch_size: int = 1,
         dtype: torch.dtype = torch.float64,

@@ -48,6 +48,12 @@ class AdaptationGains(nn.Module):
     column scalings of :class:`~torch_nnosc.control.specs.NetworkGains` applied), ``G (B, 1, 1)``, ``kappa``,
     ``W_bound``, ``V_bound`` ``(B,)``."""
 
+    F: torch.Tensor  # buffers, from resolve_network_gains
+    G: torch.Tensor
+    kappa: torch.Tensor
+    W_bound: torch.Tensor
+    V_bound: torch.Tensor
+
     def __init__(self, net: ThreeLayerNetwork, gains: NetworkGains, name: str = "network"):
         super().__init__()
         resolved = resolve_network_gains(gains, name, net.batch_size, net.out_shape, net.W.dtype, net.W.device)
@@ -86,22 +92,59 @@ def three_layer_law(
     return W_dot, V_dot
 
 
-def inertia_law_eq71_72(out, W, V, s, F_star, F, G, leak):
+LawOut = tuple[torch.Tensor, torch.Tensor]  # (Ẇ, V̇)
+
+
+def inertia_law_eq71_72(
+    out: NetOutput,
+    W: torch.Tensor,
+    V: torch.Tensor,
+    s: torch.Tensor,
+    F_star: torch.Tensor,
+    F: torch.Tensor,
+    G: torch.Tensor,
+    leak: torch.Tensor,
+) -> LawOut:
     """Eqs. (71)-(72) for M̂x: ``E = s F*ᵀ`` (``s, F*: (B, 6)``)."""
     return three_layer_law(out, W, V, s[:, :, None] * F_star[:, None, :], F, G, leak)
 
 
-def coriolis_law_eq73_74(out, W, V, s, xr_dot, F, G, leak):
+def coriolis_law_eq73_74(
+    out: NetOutput,
+    W: torch.Tensor,
+    V: torch.Tensor,
+    s: torch.Tensor,
+    xr_dot: torch.Tensor,
+    F: torch.Tensor,
+    G: torch.Tensor,
+    leak: torch.Tensor,
+) -> LawOut:
     """Eqs. (73)-(74) for B̂x: ``E = s ẋrᵀ``."""
     return three_layer_law(out, W, V, s[:, :, None] * xr_dot[:, None, :], F, G, leak)
 
 
-def gravity_law_eq75_76(out, W, V, s, F, G, leak):
+def gravity_law_eq75_76(
+    out: NetOutput,
+    W: torch.Tensor,
+    V: torch.Tensor,
+    s: torch.Tensor,
+    F: torch.Tensor,
+    G: torch.Tensor,
+    leak: torch.Tensor,
+) -> LawOut:
     """Eqs. (75)-(76) for ĝx: ``E = s``."""
     return three_layer_law(out, W, V, s, F, G, leak)
 
 
-def friction_law_eq77_78(out, W, V, s, F, G, leak):
+def friction_law_eq77_78(
+    out: NetOutput,
+    W: torch.Tensor,
+    V: torch.Tensor,
+    s: torch.Tensor,
+    F: torch.Tensor,
+    G: torch.Tensor,
+    leak: torch.Tensor,
+) -> LawOut:
     """Eqs. (77)-(78) for τ̂x: ``E = s``."""
     return three_layer_law(out, W, V, s, F, G, leak)
 
@@ -114,15 +157,15 @@ def _term_laws(
     outs: Mapping[str, NetOutput],
     weights: Weights,
     gains: Gains,
-    s,
-    F_star,
-    xr_dot,
+    s: torch.Tensor,
+    F_star: torch.Tensor,
+    xr_dot: torch.Tensor,
     leak_of: Callable[[torch.Tensor], torch.Tensor],
-) -> dict:
-    def args(t):
+) -> dict[str, LawOut]:
+    def args(t: str) -> tuple[NetOutput, torch.Tensor, torch.Tensor]:
         return (outs[t], *weights[t])
 
-    def fg(t):
+    def fg(t: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return gains[t]["F"], gains[t]["G"], leak_of(gains[t]["kappa"])
 
     return {
@@ -133,7 +176,14 @@ def _term_laws(
     }
 
 
-def observer_laws_eq71_78(outs, weights: Weights, gains: Gains, s, F_star, xr_dot) -> dict:
+def observer_laws_eq71_78(
+    outs: Mapping[str, NetOutput],
+    weights: Weights,
+    gains: Gains,
+    s: torch.Tensor,
+    F_star: torch.Tensor,
+    xr_dot: torch.Tensor,
+) -> dict[str, LawOut]:
     """All eight updates of the observer controller, eqs. (71)-(78): ``s = r1 + r2``, leakage κ.
 
     Returns ``{"M": (Ẇ, V̇), "B": ..., "g": ..., "tau": ...}``.
@@ -146,7 +196,14 @@ def e_modification_leak(kappa: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     return kappa * torch.linalg.norm(r, dim=-1)
 
 
-def filtered_laws_eq124_131(outs, weights: Weights, gains: Gains, r, F_star, xr_dot) -> dict:
+def filtered_laws_eq124_131(
+    outs: Mapping[str, NetOutput],
+    weights: Weights,
+    gains: Gains,
+    r: torch.Tensor,
+    F_star: torch.Tensor,
+    xr_dot: torch.Tensor,
+) -> dict[str, LawOut]:
     """All eight updates of the filtered-velocity controller, eqs. (124)-(131): ``s = r``, leakage κ‖r‖."""
     return _term_laws(outs, weights, gains, r, F_star, xr_dot, lambda kappa: e_modification_leak(kappa, r))
 

@@ -34,7 +34,7 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from torch_nnosc._checks import as_batch, check_memory, finite_number, positive_int
+from torch_nnosc._checks import TensorLike, as_batch, check_memory, finite_number, positive_int
 from torch_nnosc.choices import InitMode, NetworkName, check_choice, options
 from torch_nnosc.errors import ConfigError
 
@@ -103,6 +103,9 @@ class ThreeLayerNetwork(nn.Module):
         seed: generator seed for ``init="random"``.
     """
 
+    V: torch.Tensor  # (B, N1, N2) buffer
+    W: torch.Tensor  # (B, N2, N3[, N4]) buffer
+
     def __init__(
         self,
         n_inputs: int,
@@ -154,7 +157,7 @@ class ThreeLayerNetwork(nn.Module):
         """Kernel: ``z (B, N1)`` of the buffers' dtype/device."""
         return network_forward(self.W, self.V, z, self.slope)
 
-    def forward(self, z) -> NetOutput:
+    def forward(self, z: TensorLike) -> NetOutput:
         z = as_batch(z, "z", self.n_inputs, dtype=self.W.dtype, device=self.W.device, batch=self.batch_size)
         return self.forward_tensor(z)
 
@@ -186,6 +189,10 @@ class TermNetworks(nn.Module):
     """
 
     TERMS = NETWORKS
+
+    def net(self, term: str) -> ThreeLayerNetwork:
+        """The estimator of one term (``"M"``, ``"B"``, ``"g"`` or ``"tau"``), typed."""
+        return cast(ThreeLayerNetwork, self.nets[term])
 
     def __init__(
         self,
@@ -220,11 +227,11 @@ class TermNetworks(nn.Module):
 
     @property
     def batch_size(self) -> int:
-        return self.nets["g"].batch_size
+        return self.net("g").batch_size
 
     @property
     def n_hidden(self) -> int:
-        return self.nets["g"].n_hidden
+        return self.net("g").n_hidden
 
     def inputs(self, q: torch.Tensor, x0_dot: torch.Tensor, qhat_dot: torch.Tensor) -> dict[str, torch.Tensor]:
         """The input vectors ``z_p`` (each with its leading 1)."""
@@ -232,17 +239,17 @@ class TermNetworks(nn.Module):
 
     def forward_tensor(self, q: torch.Tensor, x0_dot: torch.Tensor, qhat_dot: torch.Tensor) -> TermOutputs:
         z = self.inputs(q, x0_dot, qhat_dot)
-        outs = {t: self.nets[t].forward_tensor(z[t]) for t in self.TERMS}
+        outs = {t: self.net(t).forward_tensor(z[t]) for t in self.TERMS}
         return TermOutputs(outs["M"].u, outs["B"].u, outs["g"].u, outs["tau"].u, outs)
 
-    def forward(self, q, x0_dot, qhat_dot) -> TermOutputs:
+    def forward(self, q: TensorLike, x0_dot: TensorLike, qhat_dot: TensorLike) -> TermOutputs:
         """Estimates at ``q (B,n) [rad]``, ``ẋ0 (B,6) [m/s; rad/s]``, ``q̂̇ (B,n) [rad/s]``."""
-        W = self.nets["g"].W
-        kw = dict(dtype=W.dtype, device=W.device, batch=self.batch_size)
+        W = self.net("g").W
+        dtype, device, batch = W.dtype, W.device, self.batch_size
         return self.forward_tensor(
-            as_batch(q, "q", self.n_dof, **kw),
-            as_batch(x0_dot, "x0_dot", self.m, **kw),
-            as_batch(qhat_dot, "qhat_dot", self.n_dof, **kw),
+            as_batch(q, "q", self.n_dof, dtype=dtype, device=device, batch=batch),
+            as_batch(x0_dot, "x0_dot", self.m, dtype=dtype, device=device, batch=batch),
+            as_batch(qhat_dot, "qhat_dot", self.n_dof, dtype=dtype, device=device, batch=batch),
         )
 
     @property

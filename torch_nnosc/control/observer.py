@@ -94,6 +94,13 @@ class VelocityObserver(nn.Module):
         batch_size: B.
     """
 
+    l_D: torch.Tensor  # (B, 6) buffers: the gains lD, Λ2, ẋM ...
+    lambda_2: torch.Tensor
+    xdot_max: torch.Tensor
+    z: torch.Tensor  # (B, 6) ... and the state z, q̂ (B, n), the initialised flag (B,)
+    q_hat: torch.Tensor
+    initialized: torch.Tensor
+
     def __init__(
         self,
         n_dof: int,
@@ -104,12 +111,11 @@ class VelocityObserver(nn.Module):
     ):
         super().__init__()
         B = positive_int(batch_size, "batch_size")
-        kw = dict(dtype=dtype, device=device)
-        self.register_buffer("l_D", gain_tensor(gains.l_D, "l_D", B, 6, **kw))
-        self.register_buffer("lambda_2", gain_tensor(gains.lambda_2, "lambda_2", B, 6, **kw))
-        self.register_buffer("xdot_max", gain_tensor(gains.xdot_max, "xdot_max", B, 6, **kw))
-        self.register_buffer("z", torch.zeros(B, 6, **kw))
-        self.register_buffer("q_hat", torch.zeros(B, positive_int(n_dof, "n_dof"), **kw))
+        self.register_buffer("l_D", gain_tensor(gains.l_D, "l_D", B, 6, dtype=dtype, device=device))
+        self.register_buffer("lambda_2", gain_tensor(gains.lambda_2, "lambda_2", B, 6, dtype=dtype, device=device))
+        self.register_buffer("xdot_max", gain_tensor(gains.xdot_max, "xdot_max", B, 6, dtype=dtype, device=device))
+        self.register_buffer("z", torch.zeros(B, 6, dtype=dtype, device=device))
+        self.register_buffer("q_hat", torch.zeros(B, positive_int(n_dof, "n_dof"), dtype=dtype, device=device))
         self.register_buffer("initialized", torch.zeros(B, dtype=torch.bool, device=device))
 
     @property

@@ -42,7 +42,11 @@ ORIENTATION_TENTH = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
 MAX_HIDDEN = 4096  # N2: larger networks are refused before anything is allocated
 
 
-def _check_gains(spec, prefix: str, allow_zero: tuple[str, ...] = ()) -> None:
+def _check_gains(
+    spec: ObserverGains | FilteredGains | LagrangianGains | NullSpaceGains,
+    prefix: str,
+    allow_zero: tuple[str, ...] = (),
+) -> None:
     """Every gain field of a spec finite and positive (``allow_zero``: those that may be 0), at construction."""
     for f in fields(spec):
         value = getattr(spec, f.name)
@@ -50,7 +54,7 @@ def _check_gains(spec, prefix: str, allow_zero: tuple[str, ...] = ()) -> None:
             check_gain(value, f"{prefix}{f.name}", allow_zero=f.name in allow_zero)
 
 
-def _max(value) -> float:
+def _max(value: GainValue) -> float:
     return float(torch.as_tensor(value, dtype=torch.float64).max())
 
 
@@ -100,7 +104,7 @@ class NetworkSpec:
     bound_mode: BoundMode = "stop"
     gains: Mapping[str, NetworkGains] = field(default_factory=_default_nets)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         positive_int(self.hidden, "networks.hidden", maximum=MAX_HIDDEN)
         for name in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale"):
             finite_number(getattr(self, name), f"networks.{name}")
@@ -121,7 +125,7 @@ class ObserverGains:
     l_D: GainValue = 300.0
     xdot_max: GainValue = (1.0, 1.0, 1.0, 3.0, 3.0, 3.0)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_gains(self, "")
 
 
@@ -131,7 +135,7 @@ class FilteredGains:
 
     lam: GainValue = (30.0, 30.0, 30.0, 10.0, 10.0, 10.0)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_gains(self, "")
 
 
@@ -142,7 +146,7 @@ class LagrangianGains:
     Kp: GainValue = (900.0, 900.0, 900.0, 100.0, 100.0, 100.0)
     Kv: GainValue = (60.0, 60.0, 60.0, 20.0, 20.0, 20.0)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_gains(self, "")
 
 
@@ -153,7 +157,7 @@ class FilterSpec:
     cutoff_hz: GainValue = 100.0
     order: FilterOrder = 1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_choice(self.order, FilterOrder, "filter order", ConfigError)
         check_gain(self.cutoff_hz, "filter cutoff_hz")
 
@@ -167,32 +171,41 @@ class NullSpaceGains:
     Kv: GainValue = 4.0
     filter: FilterSpec = field(default_factory=lambda: FilterSpec(cutoff_hz=20.0, order=2))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_gains(self, "null_space.", allow_zero=("Kp", "Kv"))
 
 
 def resolve_network_gains(
-    gains: NetworkGains, name: str, batch: int, out_shape: tuple[int, ...], dtype: torch.dtype, device
+    gains: NetworkGains,
+    name: str,
+    batch: int,
+    out_shape: tuple[int, ...],
+    dtype: torch.dtype,
+    device: torch.device | str | None,
 ) -> dict[str, torch.Tensor]:
     """Per-robot tensors of one network's gains: ``F (B, 1, N3[, N4])`` (rows and columns applied),
     ``G (B, 1, 1)``, ``kappa``, ``W_bound``, ``V_bound`` ``(B,)``."""
-    kw = dict(dtype=dtype, device=device)
-    F = gain_tensor(gains.F, f"networks.{name}.F", batch, **kw).view(batch, *([1] * len(out_shape)))
+    F = gain_tensor(gains.F, f"networks.{name}.F", batch, dtype=dtype, device=device)
+    F = F.view(batch, *([1] * len(out_shape)))
     if gains.F_rows is not None:
-        rows = gain_tensor(gains.F_rows, f"networks.{name}.F_rows", 1, out_shape[0], **kw)[0]
+        rows = gain_tensor(gains.F_rows, f"networks.{name}.F_rows", 1, out_shape[0], dtype=dtype, device=device)[0]
         F = F * (rows.view(1, -1, 1) if len(out_shape) == 2 else rows.view(1, -1))
     if gains.F_cols is not None:
         if len(out_shape) != 2:
             raise ConfigError(f"networks.{name}.F_cols applies to the matrix networks M and B only")
-        cols = gain_tensor(gains.F_cols, f"networks.{name}.F_cols", 1, out_shape[1], **kw)[0]
+        cols = gain_tensor(gains.F_cols, f"networks.{name}.F_cols", 1, out_shape[1], dtype=dtype, device=device)[0]
         F = F * cols.view(1, 1, -1)
     F = F.expand(batch, *out_shape).unsqueeze(1).contiguous()  # (B, 1, N3[, N4]): broadcast over N2
+
+    def per_robot(value: GainValue, key: str) -> torch.Tensor:
+        return gain_tensor(value, f"networks.{name}.{key}", batch, dtype=dtype, device=device)
+
     return {
         "F": F,
-        "G": gain_tensor(gains.G, f"networks.{name}.G", batch, **kw).view(batch, 1, 1),
-        "kappa": gain_tensor(gains.kappa, f"networks.{name}.kappa", batch, **kw).view(batch),
-        "W_bound": gain_tensor(gains.W_bound, f"networks.{name}.W_bound", batch, **kw).view(batch),
-        "V_bound": gain_tensor(gains.V_bound, f"networks.{name}.V_bound", batch, **kw).view(batch),
+        "G": per_robot(gains.G, "G").view(batch, 1, 1),
+        "kappa": per_robot(gains.kappa, "kappa").view(batch),
+        "W_bound": per_robot(gains.W_bound, "W_bound").view(batch),
+        "V_bound": per_robot(gains.V_bound, "V_bound").view(batch),
     }
 
 
@@ -205,7 +218,7 @@ def stability_products(
     31-32 and 71-78 integrated over one control period ``dt`` [s]).
     """
     dt = finite_number(dt, "control period")
-    out = {}
+    out: dict[str, float] = {}
     if networks is not None:
         for name, g in networks.gains.items():
             k = gain_tensor(g.kappa, f"networks.{name}.kappa", batch).view(batch)

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import torch
 
-from torch_nnosc._checks import finite_number
+from torch_nnosc._checks import TensorLike, finite_number
 from torch_nnosc.choices import Plane, TrajectoryShape, check_choice
 from torch_nnosc.errors import ConfigError, TrajectoryError
 from torch_nnosc.model.ik import IKFailure, newton_ik
@@ -38,8 +38,10 @@ __all__ = [
 
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
+_Derivatives = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # a value and its first two derivatives
 
-def _smooth_phase(t: torch.Tensor, ramp: float):
+
+def _smooth_phase(t: torch.Tensor, ramp: float) -> _Derivatives:
     """Path parameter s(t) with speed ṡ rising from 0 to 1 by a quintic smoothstep over ``ramp``.
 
     Returns ``(s, ṡ, s̈)``; ``s = t − ramp/2`` after the ramp.
@@ -54,7 +56,7 @@ def _smooth_phase(t: torch.Tensor, ramp: float):
     return s, sd, sdd
 
 
-def _quintic(tau: torch.Tensor, duration: float):
+def _quintic(tau: torch.Tensor, duration: float) -> _Derivatives:
     """Rest-to-rest quintic ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` over ``duration`` [s] and its time derivatives."""
     s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
     sd = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration
@@ -65,7 +67,7 @@ def _quintic(tau: torch.Tensor, duration: float):
 class Trajectory:
     """Base class: a path ``c(φ)`` relative to the start point, timed by a smooth ramp."""
 
-    def __init__(self, start_p, start_R, period: float, ramp: float):
+    def __init__(self, start_p: TensorLike, start_R: TensorLike, period: float, ramp: float):
         self.period = finite_number(period, "trajectory period", error=ConfigError)
         self.ramp = finite_number(ramp, "trajectory ramp", allow_zero=True, error=ConfigError)
         self.start_p = torch.as_tensor(start_p, dtype=torch.float64).reshape(3)
@@ -74,14 +76,23 @@ class Trajectory:
             raise ConfigError(f"trajectory start pose must be finite, got {self.start_p.tolist()}")
         self.plane: Plane = "xy"
 
-    def _offset(self, phi: torch.Tensor):
+    def _offset(self, phi: torch.Tensor) -> _Derivatives:
         """Offset from the start and its first two derivatives w.r.t. φ, each ``(T, 3)``."""
         raise NotImplementedError
 
     def _set_plane(self, plane: Plane) -> None:
         self.plane = check_choice(plane, Plane, "trajectory plane", ConfigError)
 
-    def _planar(self, phi: torch.Tensor, u, du, ddu, v, dv, ddv):
+    def _planar(
+        self,
+        phi: torch.Tensor,
+        u: torch.Tensor,
+        du: torch.Tensor,
+        ddu: torch.Tensor,
+        v: torch.Tensor,
+        dv: torch.Tensor,
+        ddv: torch.Tensor,
+    ) -> _Derivatives:
         """Place a planar curve (u(φ), v(φ)) and its φ-derivatives on the trajectory's plane."""
         i, j = _PLANES[self.plane]
         c, dc, ddc = (torch.zeros(len(phi), 3, dtype=phi.dtype) for _ in range(3))
@@ -90,12 +101,12 @@ class Trajectory:
         ddc[:, i], ddc[:, j] = ddu, ddv
         return c, dc, ddc
 
-    def _phase(self, t: torch.Tensor):
+    def _phase(self, t: torch.Tensor) -> _Derivatives:
         s, sd, sdd = _smooth_phase(t, self.ramp)
         w = 2 * math.pi / self.period
         return w * s, w * sd, w * sdd
 
-    def sample(self, t) -> TaskTarget:
+    def sample(self, t: TensorLike) -> TaskTarget:
         """The desired point at times ``t (T,) [s]``: ``TaskTarget`` with leading dimension T."""
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         phi, phid, phidd = self._phase(t)
@@ -116,13 +127,19 @@ class Circle(Trajectory):
     ``start − radius·u1``."""
 
     def __init__(
-        self, start_p, start_R, radius: float = 0.075, period: float = 2.0, plane: Plane = "xy", ramp: float = 1.0
+        self,
+        start_p: TensorLike,
+        start_R: TensorLike,
+        radius: float = 0.075,
+        period: float = 2.0,
+        plane: Plane = "xy",
+        ramp: float = 1.0,
     ):
         super().__init__(start_p, start_R, period, ramp)
         self.radius = finite_number(radius, "circle radius", error=ConfigError)
         self._set_plane(plane)
 
-    def _offset(self, phi):
+    def _offset(self, phi: torch.Tensor) -> _Derivatives:
         r, c, s = self.radius, torch.cos(phi), torch.sin(phi)
         return self._planar(phi, r * (c - 1), -r * s, -r * c, r * s, r * c, -r * s)
 
@@ -131,13 +148,19 @@ class FigureEight(Trajectory):
     """Gerono lemniscate through the start point: ``size·(sin φ, sin φ cos φ)`` in the plane."""
 
     def __init__(
-        self, start_p, start_R, size: float = 0.075, period: float = 4.0, plane: Plane = "xy", ramp: float = 1.0
+        self,
+        start_p: TensorLike,
+        start_R: TensorLike,
+        size: float = 0.075,
+        period: float = 4.0,
+        plane: Plane = "xy",
+        ramp: float = 1.0,
     ):
         super().__init__(start_p, start_R, period, ramp)
         self.size = finite_number(size, "figure-eight size", error=ConfigError)
         self._set_plane(plane)
 
-    def _offset(self, phi):
+    def _offset(self, phi: torch.Tensor) -> _Derivatives:
         A, s, s2 = self.size, torch.sin(phi), torch.sin(2 * phi)
         return self._planar(phi, A * s, A * torch.cos(phi), -A * s, 0.5 * A * s2, A * torch.cos(2 * phi), -2 * A * s2)
 
@@ -145,13 +168,19 @@ class FigureEight(Trajectory):
 class PointToPoint(Trajectory):
     """Rest-to-rest move by ``displacement (3,) [m]`` over ``duration`` [s] (quintic), then hold."""
 
-    def __init__(self, start_p, start_R, displacement=(0.1, 0.0, 0.0), duration: float = 2.0):
+    def __init__(
+        self,
+        start_p: TensorLike,
+        start_R: TensorLike,
+        displacement: TensorLike = (0.1, 0.0, 0.0),
+        duration: float = 2.0,
+    ):
         super().__init__(start_p, start_R, period=duration, ramp=0.0)
         self.displacement = torch.as_tensor(displacement, dtype=torch.float64).reshape(3)
         if not bool(torch.isfinite(self.displacement).all()):
             raise ConfigError(f"point-to-point displacement must be finite, got {self.displacement.tolist()}")
 
-    def sample(self, t) -> TaskTarget:
+    def sample(self, t: TensorLike) -> TaskTarget:
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         tau = (t / self.period).clamp(0.0, 1.0)
         moving = ((t > 0) & (t < self.period)).to(t.dtype)
@@ -172,13 +201,13 @@ class Sweep(Trajectory):
     # a Gray-code walk: each move changes one coordinate (unit cube, z downwards from the start)
     CORNERS = ((0, 0, 0), (-1, 0, 0), (-1, 1, 0), (0, 1, 0), (0, 1, -1), (-1, 1, -1), (-1, 0, -1), (0, 0, -1))
 
-    def __init__(self, start_p, start_R, size: float = 0.075, period: float = 2.0):
+    def __init__(self, start_p: TensorLike, start_R: TensorLike, size: float = 0.075, period: float = 2.0):
         super().__init__(start_p, start_R, period=4 * period, ramp=0.0)
         self.size = finite_number(size, "sweep size", error=ConfigError)
         self.segment = finite_number(period, "sweep period", error=ConfigError) / 2
         self._corners = torch.tensor(self.CORNERS, dtype=torch.float64) * (2 * self.size)
 
-    def sample(self, t) -> TaskTarget:
+    def sample(self, t: TensorLike) -> TaskTarget:
         t = torch.as_tensor(t, dtype=torch.float64).reshape(-1)
         n = len(self.CORNERS)
         k = torch.floor(t.clamp(min=0.0) / self.segment)
@@ -192,14 +221,14 @@ class Sweep(Trajectory):
 
 def make_trajectory(
     shape: TrajectoryShape,
-    start_p,
-    start_R,
+    start_p: TensorLike,
+    start_R: TensorLike,
     *,
     size: float = 0.075,
     period: float = 2.0,
     plane: Plane = "xy",
     ramp: float = 1.0,
-    displacement=(0.1, 0.0, 0.0),
+    displacement: TensorLike = (0.1, 0.0, 0.0),
 ) -> Trajectory:
     """Build a trajectory by name: ``"circle"``, ``"figure_eight"``, ``"point_to_point"`` or ``"sweep"``."""
     check_choice(shape, TrajectoryShape, "trajectory shape", ConfigError)
@@ -223,7 +252,7 @@ def validate_trajectory(
     trajectory: Trajectory,
     kinematics: Kinematics,
     seconds: float,
-    q_seed,
+    q_seed: TensorLike,
     *,
     check_dt: float = 0.01,
     joint_margin: float = 0.02,

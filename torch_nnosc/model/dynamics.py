@@ -28,7 +28,7 @@ import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
-from torch_nnosc._checks import as_batch
+from torch_nnosc._checks import TensorLike, as_batch
 from torch_nnosc.model.friction import friction_torque
 from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian
 from torch_nnosc.model.linalg import jacobian_inverse_tensor, raise_if_singular, spd_inverse
@@ -61,6 +61,23 @@ class RigidBodyDynamics(nn.Module):
     as ``(B, n)`` or ``(n,)`` and return ``(B, n)`` / ``(B, n, n)``.
     """
 
+    # buffers (shapes for n joints)
+    link_pos: torch.Tensor  # (n, 3)
+    axis: torch.Tensor  # (n, 3)
+    link_rot: torch.Tensor  # (n, 3, 3)
+    axis_cross: torch.Tensor  # (n, 3, 3)
+    axis_cross2: torch.Tensor  # (n, 3, 3)
+    mass: torch.Tensor  # (n,)
+    com: torch.Tensor  # (n, 3)
+    inertia: torch.Tensor  # (n, 3, 3)
+    armature: torch.Tensor  # (n,)
+    gravity_vector: torch.Tensor  # (3,)
+    viscous: torch.Tensor  # (n,)
+    coulomb_pos: torch.Tensor  # (n,)
+    coulomb_neg: torch.Tensor  # (n,)
+    stiction: torch.Tensor  # (n,)
+    stribeck_decay: torch.Tensor  # (n,)
+
     def __init__(
         self,
         robot: RobotDescription | None = None,
@@ -72,7 +89,7 @@ class RigidBodyDynamics(nn.Module):
         self.n_dof = self.robot.n_dof
         links = self.robot.links
 
-        def buf(name, values):
+        def buf(name: str, values: object) -> None:
             self.register_buffer(
                 name, torch.tensor(np.array(values), dtype=torch.float64).to(dtype=dtype, device=device)
             )
@@ -104,7 +121,7 @@ class RigidBodyDynamics(nn.Module):
     def device(self) -> torch.device:
         return self.mass.device
 
-    def _vec(self, x, name: str, batch: int | None = None) -> torch.Tensor:
+    def _vec(self, x: TensorLike, name: str, batch: int | None = None) -> torch.Tensor:
         return as_batch(x, name, self.n_dof, dtype=self.dtype, device=self.device, batch=batch)
 
     # --- kernel --------------------------------------------------------------------------
@@ -170,28 +187,30 @@ class RigidBodyDynamics(nn.Module):
         return (0.25 * (h[:, 0] - h[:, 1])).transpose(-1, -2)
 
     # --- public ---------------------------------------------------------------------------
-    def inverse_dynamics(self, q, qd, qdd, gravity: bool = True, friction: bool = False) -> torch.Tensor:
+    def inverse_dynamics(
+        self, q: TensorLike, qd: TensorLike, qdd: TensorLike, gravity: bool = True, friction: bool = False
+    ) -> torch.Tensor:
         """``τ = M q̈ + B q̇ + g [+ τ_fric]`` (eq. 1 in joint space), ``(B, n) [N m]``."""
         q = self._vec(q, "q")
         qd = self._vec(qd, "qd", q.shape[0])
         tau = self.rnea_tensor(q, qd, self._vec(qdd, "qdd", q.shape[0]), gravity=gravity)
         return tau + self.friction_tensor(qd) if friction else tau
 
-    def mass_matrix(self, q) -> torch.Tensor:
+    def mass_matrix(self, q: TensorLike) -> torch.Tensor:
         """Joint-space inertia ``M(q) (B, n, n) [kg m²]`` including the rotor inertia."""
         return self.mass_matrix_tensor(self._vec(q, "q"))
 
-    def gravity(self, q) -> torch.Tensor:
+    def gravity(self, q: TensorLike) -> torch.Tensor:
         """``g(q) (B, n) [N m]``: the joint torque that holds the arm still at ``q``."""
         q = self._vec(q, "q")
         return self.rnea_tensor(q, torch.zeros_like(q), torch.zeros_like(q), gravity=True)
 
-    def coriolis_force(self, q, qd) -> torch.Tensor:
+    def coriolis_force(self, q: TensorLike, qd: TensorLike) -> torch.Tensor:
         """``B(q, q̇) q̇ (B, n) [N m]``, the centrifugal and Coriolis torques."""
         q = self._vec(q, "q")
         return self.rnea_tensor(q, self._vec(qd, "qd", q.shape[0]), torch.zeros_like(q), gravity=False)
 
-    def coriolis_matrix(self, q, qd) -> torch.Tensor:
+    def coriolis_matrix(self, q: TensorLike, qd: TensorLike) -> torch.Tensor:
         """Christoffel Coriolis matrix ``B(q, q̇) (B, n, n)``; ``Ṁ − 2B`` is skew-symmetric."""
         q = self._vec(q, "q")
         return self.coriolis_matrix_tensor(q, self._vec(qd, "qd", q.shape[0]))
@@ -201,7 +220,7 @@ class RigidBodyDynamics(nn.Module):
             qd, self.viscous, self.coulomb_pos, self.coulomb_neg, self.stiction, self.stribeck_decay, smoothing_velocity
         )
 
-    def friction(self, qd, smoothing_velocity: float = 0.0) -> torch.Tensor:
+    def friction(self, qd: TensorLike, smoothing_velocity: float = 0.0) -> torch.Tensor:
         """Joint friction of eq. (6), ``(B, n) [N m]`` (see :mod:`torch_nnosc.model.friction`)."""
         return self.friction_tensor(self._vec(qd, "qd"), smoothing_velocity)
 
@@ -258,12 +277,12 @@ class TaskSpaceDynamics(nn.Module):
             J_bar = M_inv_JT @ Mx
         return 0.5 * (Mx + Mx.transpose(-1, -2)), J_bar
 
-    def mass(self, q) -> torch.Tensor:
+    def mass(self, q: TensorLike) -> torch.Tensor:
         """``Mx(q) (B, 6, 6)``, eq. (2): ``J⁻ᵀ M J⁻¹`` (``(J M⁻¹ Jᵀ)⁻¹`` for n > 6)."""
         q = self.joint._vec(q, "q")
         return self._inverses(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))[0]
 
-    def coriolis(self, q, qd) -> torch.Tensor:
+    def coriolis(self, q: TensorLike, qd: TensorLike) -> torch.Tensor:
         """``Bx(q, q̇) = [J̄ᵀ B − Mx J̇] J̄ (B, 6, 6)``, eq. (3) (``J̄ = J⁻¹`` for n = 6).
 
         For n > 6 this is the task-space Coriolis matrix of the motion ``q̇ = J̄ ẋ`` without
@@ -277,7 +296,7 @@ class TaskSpaceDynamics(nn.Module):
         )
         return inner @ J_bar
 
-    def coriolis_task(self, q, y) -> torch.Tensor:
+    def coriolis_task(self, q: TensorLike, y: TensorLike) -> torch.Tensor:
         """``Bx(q, y) (B, 6, 6)`` as a function of a task velocity ``y (B, 6)`` (Property 3.2)."""
         q = self.joint._vec(q, "q")
         y = as_batch(y, "y", 6, dtype=self.dtype, device=self.joint.device, batch=q.shape[0])
@@ -285,7 +304,7 @@ class TaskSpaceDynamics(nn.Module):
         J_bar = self._inverses(J, self.joint.mass_matrix_tensor(q))[1]
         return self.coriolis(q, (J_bar @ y.unsqueeze(-1)).squeeze(-1))
 
-    def gravity(self, q) -> torch.Tensor:
+    def gravity(self, q: TensorLike) -> torch.Tensor:
         """``gx(q) = J̄ᵀ g (B, 6)``, eq. (4)."""
         q = self.joint._vec(q, "q")
         J_bar = self._inverses(self.kinematics.jacobian(q), self.joint.mass_matrix_tensor(q))[1]
@@ -302,18 +321,18 @@ class TaskSpaceDynamics(nn.Module):
         Bqd = self.joint.rnea_tensor(q, qd, zero, gravity=False)
         g = self.joint.rnea_tensor(q, zero, zero, gravity=True)
 
-        def task(v):
+        def task(v: torch.Tensor) -> torch.Tensor:
             return (J_bar_T @ v.unsqueeze(-1)).squeeze(-1)
 
         Bx_xd = task(Bqd) - (Mx @ Jdqd.unsqueeze(-1)).squeeze(-1)
         return TaskSpaceTerms(Mx, Bx_xd, task(g), task(self.joint.friction_tensor(qd)), J)
 
-    def terms(self, q, qd) -> TaskSpaceTerms:
+    def terms(self, q: TensorLike, qd: TensorLike) -> TaskSpaceTerms:
         """:class:`TaskSpaceTerms` ``(Mx, Bx ẋ, gx, τx, J)`` at ``q (B,n) [rad]``, ``q̇ (B,n) [rad/s]``."""
         q = self.joint._vec(q, "q")
         return self.terms_tensor(q, self.joint._vec(qd, "qd", q.shape[0]))
 
-    def inverse_dynamics(self, q, qd, xdd) -> torch.Tensor:
+    def inverse_dynamics(self, q: TensorLike, qd: TensorLike, xdd: TensorLike) -> torch.Tensor:
         """Task force ``F = Mx ẍ + Bx ẋ + gx + τx (B, 6)``, eq. (1), for ``ẍ (B, 6)``."""
         t = self.terms(q, qd)
         xdd = as_batch(xdd, "xdd", 6, dtype=self.dtype, device=self.joint.device, batch=t.J.shape[0])

@@ -11,13 +11,25 @@ Works on numpy arrays (the plant, per physics substep) and torch tensors alike.
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 import torch
 
 __all__ = ["friction_torque"]
 
+_Array = TypeVar("_Array", np.ndarray, torch.Tensor)
 
-def friction_torque(qd, viscous, coulomb_pos, coulomb_neg, stiction, stribeck_decay, smoothing_velocity: float = 0.0):
+
+def friction_torque(
+    qd: _Array,
+    viscous: _Array,
+    coulomb_pos: _Array,
+    coulomb_neg: _Array,
+    stiction: _Array,
+    stribeck_decay: _Array,
+    smoothing_velocity: float = 0.0,
+) -> _Array:
     """Eq. (6): friction torque ``(..., n) [N m]`` at joint velocities ``qd (..., n) [rad/s]``.
 
     Args:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import torch
 
+from torch_nnosc._checks import TensorLike
 from torch_nnosc.model.kinematics import Kinematics, pose_error
 from torch_nnosc.model.linalg import jacobian_inverse_tensor
 from torch_nnosc.model.targets import TaskTarget
@@ -29,7 +30,7 @@ class IKFailure(Exception):
 def newton_ik(
     kinematics: Kinematics,
     targets: TaskTarget,
-    q_seed: torch.Tensor,
+    q_seed: TensorLike,
     *,
     tolerance: float = 1e-6,
     iterations: int = 20,

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytorch_kinematics as pk
 import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
-from torch_nnosc._checks import as_batch
+from torch_nnosc._checks import TensorLike, as_batch
 from torch_nnosc.model.robot import RobotDescription, load_robot
 from torch_nnosc.model.targets import Pose
 
@@ -43,7 +44,7 @@ def build_chain(
     """A pytorch-kinematics serial chain from the base to the end-effector site ``"ee"``."""
     f64 = torch.float64
 
-    def offset(pos, quat):
+    def offset(pos: np.ndarray, quat: np.ndarray) -> pk.Transform3d:
         return pk.Transform3d(pos=torch.tensor(pos, dtype=f64), rot=torch.tensor(quat, dtype=f64), dtype=f64)
 
     root = pk.Frame("base", link=pk.Link("base"), joint=pk.Joint("base_fixed", dtype=f64))
@@ -133,6 +134,9 @@ class Kinematics(nn.Module):
     copied to the new dtype/device on first use). ``*_tensor`` kernels skip the checks.
     """
 
+    q_lower: torch.Tensor  # (n,) [rad] buffers: the joint limits
+    q_upper: torch.Tensor
+
     def __init__(
         self,
         robot: RobotDescription | None = None,
@@ -143,7 +147,7 @@ class Kinematics(nn.Module):
         self.robot = load_robot() if robot is None else robot
         self.n_dof = self.robot.n_dof
         self._base_chain = build_chain(self.robot)
-        self._chains: dict[tuple, pk.SerialChain] = {}
+        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
         limits = torch.tensor(self.robot.joint_limits, dtype=torch.float64)
         self.register_buffer("q_lower", limits[:, 0].clone().to(dtype=dtype, device=device))
         self.register_buffer("q_upper", limits[:, 1].clone().to(dtype=dtype, device=device))
@@ -165,7 +169,7 @@ class Kinematics(nn.Module):
             self._chains[key] = chain
         return chain
 
-    def _q(self, q, name: str = "q") -> torch.Tensor:
+    def _q(self, q: TensorLike, name: str = "q") -> torch.Tensor:
         return as_batch(q, name, self.n_dof, dtype=self.dtype, device=self.device)
 
     # --- strict kernels: q is (B, n) of the module's dtype/device ----------------------------
@@ -195,32 +199,32 @@ class Kinematics(nn.Module):
         return jacobian_dot_from_jacobian(self.fk_jacobian_tensor(q)[2], qd)
 
     # --- forgiving public calls -------------------------------------------------------------
-    def forward_kinematics(self, q) -> Pose:
+    def forward_kinematics(self, q: TensorLike) -> Pose:
         """End-effector pose ``Pose(p (B,3) [m], R (B,3,3))`` at joint angles ``q (B, n) [rad]``."""
         return self.fk_tensor(self._q(q))
 
-    def jacobian(self, q) -> torch.Tensor:
+    def jacobian(self, q: TensorLike) -> torch.Tensor:
         """Basic Jacobian ``(B, 6, n)`` in the base frame, rows [linear (m/rad); angular (1)]."""
         return self.fk_jacobian_tensor(self._q(q))[2]
 
-    def fk_jacobian(self, q) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def fk_jacobian(self, q: TensorLike) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Position ``(B,3)``, rotation ``(B,3,3)`` and Jacobian ``(B,6,n)`` in one pass."""
         return self.fk_jacobian_tensor(self._q(q))
 
-    def jacobian_dot(self, q, qd) -> torch.Tensor:
+    def jacobian_dot(self, q: TensorLike, qd: TensorLike) -> torch.Tensor:
         """``J̇ (B, 6, n)`` at ``q (B,n) [rad]`` moving with ``q̇ (B,n) [rad/s]``."""
         q = self._q(q)
         return self.jacobian_dot_tensor(
             q, as_batch(qd, "qd", self.n_dof, dtype=self.dtype, device=self.device, batch=q.shape[0])
         )
 
-    def jdot_qdot(self, q, qd) -> torch.Tensor:
+    def jdot_qdot(self, q: TensorLike, qd: TensorLike) -> torch.Tensor:
         """``J̇ q̇ (B, 6)`` [m/s²; rad/s²]: the task acceleration at ``q̈ = 0`` (enters Bx, eq. 3)."""
         q = self._q(q)
         qd = as_batch(qd, "qd", self.n_dof, dtype=self.dtype, device=self.device, batch=q.shape[0])
         return (self.jacobian_dot_tensor(q, qd) @ qd.unsqueeze(-1)).squeeze(-1)
 
-    def within_limits(self, q, margin: float = 0.0) -> torch.Tensor:
+    def within_limits(self, q: TensorLike, margin: float = 0.0) -> torch.Tensor:
         """``(B,)`` bool: every joint inside its limits shrunk by ``margin`` [rad]."""
         q = self._q(q)
         return ((q >= self.q_lower + margin) & (q <= self.q_upper - margin)).all(dim=-1)

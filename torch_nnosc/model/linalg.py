@@ -7,8 +7,11 @@ singularity measure:
 * ``J⁺ = Jᵀ A⁻¹``: the exact inverse of a square J for ``λ = 0``, and for a redundant arm
   (n > 6) the damped pseudo-inverse (damped least squares with a constant ``λ``, Nakamura &
   Hanafusa 1986; Wampler 1986);
-* ``σ̲² = max(1 / ‖A⁻¹‖_F − λ², 0)``, a lower bound of ``σ_min(J)²`` that is at most √6 too small
-  (``σ_min / 6^¼ ≤ σ̲ ≤ σ_min``), so a threshold on it refuses a little early, never late.
+* ``σ̲² = max(1 / ‖A⁻¹‖_F − λ², 0)``, a lower bound of ``σ_min(J)²`` (``σ̲ ≤ σ_min`` for every
+  ``λ``), so a threshold on it refuses early, never late. How early depends on the damping: without
+  damping (``λ = 0``) it is at most √6 too small (``σ_min / 6^¼ ≤ σ̲``); with damping only
+  ``σ̲² ≥ σ_min² / √6 − (1 − 1/√6) λ²`` holds, which is looser near ``σ_min ≈ λ`` (measured
+  ``σ̲ / σ_min = 0.38`` on the Panda at ``σ_min = 1.5 λ``).
 
 The kernels have no data-dependent branch, so they export and compile; callers decide what to do
 with ``σ̲`` (:func:`raise_if_singular`).

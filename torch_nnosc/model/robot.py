@@ -45,6 +45,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from torch_nnosc.choices import EmbeddedRobot, options
 from torch_nnosc.errors import ModelFileError
@@ -161,7 +162,7 @@ class RobotDescription:
             raise ModelFileError(f"{self.path}: no keyframe named {name!r} (known: {known})") from None
 
 
-def _readonly(a) -> np.ndarray:
+def _readonly(a: ArrayLike) -> np.ndarray:
     a = np.array(a, dtype=np.float64)
     a.flags.writeable = False
     return a
@@ -410,7 +411,9 @@ def _chain_bodies(mjm: mujoco.MjModel, path: Path, site_body: int, site_name: st
     return chain
 
 
-def _composite_inertia(mjm, data, bodies, R, p):
+def _composite_inertia(
+    mjm: mujoco.MjModel, data: mujoco.MjData, bodies: np.ndarray, R: np.ndarray, p: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray]:
     """Mass, centre of mass and inertia (about the COM) of rigidly joined bodies, in frame (R, p)."""
     mass = float(sum(mjm.body_mass[b] for b in bodies))
     if mass <= 0.0:
@@ -455,9 +458,9 @@ def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndar
         if not limit > 0:
             raise ModelFileError(f"{path}: actuator {name!r} has a zero torque limit")
         limits[i] = limit if np.isnan(limits[i]) else min(limits[i], limit)
-    for i in np.flatnonzero(np.isnan(limits)):  # no actuator: a URDF's effort limit (actuatorfrcrange)
-        if mjm.jnt_actfrclimited[chain[i]] and np.min(np.abs(mjm.jnt_actfrcrange[chain[i]])) > 0:
-            limits[i] = float(np.min(np.abs(mjm.jnt_actfrcrange[chain[i]])))
+    for k in np.flatnonzero(np.isnan(limits)):  # no actuator: a URDF's effort limit (actuatorfrcrange)
+        if mjm.jnt_actfrclimited[chain[k]] and np.min(np.abs(mjm.jnt_actfrcrange[chain[k]])) > 0:
+            limits[k] = float(np.min(np.abs(mjm.jnt_actfrcrange[chain[k]])))
     missing = [_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, chain[i]) for i in np.flatnonzero(np.isnan(limits))]
     if missing:
         raise ModelFileError(
@@ -466,7 +469,7 @@ def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndar
     return limits
 
 
-def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict, dict]:
+def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     found: dict[str, tuple[np.ndarray, str]] = {}
     for k in range(mjm.nnumeric):
         name = _name(mjm, mujoco.mjtObj.mjOBJ_NUMERIC, k)
@@ -509,7 +512,8 @@ def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict, dict]:
     def fact(name: str, default: float) -> tuple[np.ndarray, str]:
         return found.get(name, (np.full(n, default), "default"))
 
-    out, sources = {}, {}
+    out: dict[str, np.ndarray] = {}
+    sources: dict[str, str] = {}
     for name in ("coulomb_pos", "coulomb_neg", "stiction", "stribeck_decay"):
         out[name], sources[name] = fact(name, 0.0)
     out["gear_ratio"], sources["gear_ratio"] = fact("gear_ratio", 1.0)

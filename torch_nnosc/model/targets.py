@@ -29,6 +29,18 @@ class TaskTarget(NamedTuple):
     xd_dot: torch.Tensor
     xd_ddot: torch.Tensor
 
+    @classmethod
+    def hold(cls, p: torch.Tensor, R: torch.Tensor) -> TaskTarget:
+        """A resting target: hold the pose ``p (3,) or (B, 3) [m]``, ``R (3, 3) or (B, 3, 3)`` with
+        ``ẋd = ẍd = 0``; one pose is given a batch of 1 (a controller broadcasts it to its robots)."""
+        p, R = torch.as_tensor(p), torch.as_tensor(R)
+        if p.ndim == 1:
+            p = p.unsqueeze(0)
+        if R.ndim == 2:
+            R = R.unsqueeze(0)
+        zeros = torch.zeros(p.shape[0], 6, dtype=p.dtype, device=p.device)
+        return cls(p, R, zeros, zeros.clone())
+
     def row(self, k: int, batch: int) -> TaskTarget:
         """Sample ``k`` of a sampled trajectory, expanded to ``batch`` robots."""
         return TaskTarget(

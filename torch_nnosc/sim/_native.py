@@ -1,7 +1,7 @@
 """The package's small C helpers (``csrc/<name>.c``), compiled once per machine and cached.
 
 Each helper is optional: without a C compiler, or when one fails, :func:`load` returns ``None``
-and the caller runs the same arithmetic in Python (the plant's numpy path, TensorBoard's own CRC).
+and the caller runs the same arithmetic in Python (the plant's numpy path).
 The cached library is keyed by the source, the compiler's name and flags, the platform and
 machine, and what the caller adds (the MuJoCo version the plant's helpers are built against), so
 an edited helper never loads a stale library (an upgraded compiler of the same name does).
@@ -28,12 +28,13 @@ from pathlib import Path
 
 from torch_nnosc._io import cache_dir
 
-__all__ = ["build", "load"]
+__all__ = ["build", "load", "why_unavailable"]
 
 log = logging.getLogger(__name__)
 
 _LOADED: dict[tuple, ctypes.CDLL | None] = {}
 _LOCK = threading.Lock()
+_WHY: dict[str, str] = {}  # helper name -> why its last build or load failed
 
 
 _FLAGS = ("-O2", "-shared", "-fPIC")
@@ -59,12 +60,14 @@ def build(name: str, include: Sequence[Path] = (), key: str = "") -> Path | None
         cmd = [*cc, *_FLAGS, *(f"-I{p}" for p in include), str(source), "-o", tmp, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         if done.returncode != 0:
+            _WHY[name] = f"{cc[0]} failed: {done.stderr.strip()[:300]}"
             log.info("the C helper %s did not compile (%s)", name, done.stderr.strip()[:300])
             return None
         os.chmod(tmp, 0o755)  # mkstemp's 0600: other users of a shared cache could not load it
         os.replace(tmp, target)
         return target
     except (OSError, ValueError, subprocess.SubprocessError) as exc:  # ValueError: a $CC shlex cannot split
+        _WHY[name] = f"no C compiler ({exc})"
         log.info("no C compiler for the helper %s (%s)", name, exc)
         return None
     finally:
@@ -84,6 +87,12 @@ def load(name: str, include: Sequence[Path] = (), key: str = "") -> ctypes.CDLL 
                     try:
                         lib = ctypes.CDLL(str(path))
                     except OSError as exc:
+                        _WHY[name] = f"{path} does not load ({exc})"
                         log.info("the C helper %s did not load (%s)", name, exc)
                 _LOADED[ident] = lib
     return _LOADED[ident]
+
+
+def why_unavailable(name: str) -> str | None:
+    """Why the helper ``name`` did not build or load in this process (None if it did, or was not tried)."""
+    return _WHY.get(name)

@@ -27,24 +27,27 @@ can be picked up mid-run (``payload_at``).
 from __future__ import annotations
 
 import ctypes
+import functools
 import logging
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import mujoco
 import numpy as np
 import torch
 from mujoco.batch import Batch
+from numpy.typing import ArrayLike
 
-from torch_nnosc._checks import as_batch, check_memory, finite_number, positive_int
-from torch_nnosc.errors import ConfigError, NonFiniteError
+from torch_nnosc._checks import TensorLike, as_batch, check_memory, finite_number, positive_int
+from torch_nnosc.errors import ConfigError, NativeLibraryError, NonFiniteError
 from torch_nnosc.model.friction import friction_torque
 from torch_nnosc.model.robot import RobotDescription, compile_model, load_robot, model_spec
 from torch_nnosc.sim import _native as _native_helpers
 
-__all__ = ["Plant", "GroundTruth", "friction_callback_available"]
+__all__ = ["Plant", "GroundTruth", "friction_callback_available", "friction_helper_status"]
 
 log = logging.getLogger(__name__)
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
@@ -63,8 +66,9 @@ class GroundTruth(NamedTuple):
 
 
 # --- the C helpers (csrc/plant.c) ----------------------------------------------------------------
-_NATIVE: ctypes.CDLL | None | bool = None  # None: not tried yet; False: unavailable
-_CALLBACK_INSTALLED = False
+_NATIVE: ctypes.CDLL | None | Literal[False] = None  # None: not tried yet; False: unavailable
+# MuJoCo's shared library inside the mujoco package, as its wheels ship it (Linux, macOS, Windows)
+_LIBMUJOCO_PATTERNS = ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
 
 
 def _native() -> ctypes.CDLL | None:
@@ -81,21 +85,68 @@ def _native() -> ctypes.CDLL | None:
     return _NATIVE or None
 
 
+@functools.lru_cache(maxsize=1)
 def _libmujoco() -> ctypes.CDLL:
-    return ctypes.CDLL(next(str(p) for p in Path(mujoco.__file__).parent.glob("libmujoco.so*")))
+    """MuJoCo's C library, the one the ``mujoco`` package loaded (for ``mjcb_passive``, ``mj_step1/2``)."""
+    root = Path(mujoco.__file__).parent
+    for pattern in _LIBMUJOCO_PATTERNS:
+        for path in sorted(root.glob(pattern)):
+            try:
+                return ctypes.CDLL(str(path))
+            except OSError as exc:
+                raise NativeLibraryError(f"MuJoCo's library {path} does not load: {exc}") from None
+    raise NativeLibraryError(f"MuJoCo's shared library is not in {root} (looked for {', '.join(_LIBMUJOCO_PATTERNS)})")
 
 
 def friction_callback_available() -> bool:
-    """Install the compiled eq. (6) passive-force callback once per process; ``False`` if it cannot be
-    built. A callback installed before it is chained, not replaced."""
-    global _CALLBACK_INSTALLED
+    """Install the compiled eq. (6) passive-force callback (``mujoco.set_mjcb_passive``); ``False`` if it
+    cannot be built, or if a Python function is installed as MuJoCo's callback (the bindings keep one
+    callback object: ours would replace it, and a chained call to it would fail). A C callback
+    installed before it (a ctypes function pointer) is chained, not replaced."""
     lib = _native()
-    if lib is not None and not _CALLBACK_INSTALLED:
+    if lib is None:
+        return False
+    current = mujoco.get_mjcb_passive()
+    if current is lib.nnosc_friction_passive:
+        return True
+    if current is not None and not (hasattr(current, "argtypes") and hasattr(current, "restype")):  # not ctypes
+        log.warning("MuJoCo's passive-force callback is a Python function: the plant computes friction in numpy")
+        return False
+    try:
         previous = ctypes.c_void_p.in_dll(_libmujoco(), "mjcb_passive").value
-        lib.nnosc_set_previous(ctypes.c_void_p(previous))
-        mujoco.set_mjcb_passive(lib.nnosc_friction_passive)
-        _CALLBACK_INSTALLED = True
-    return lib is not None
+    except NativeLibraryError:
+        return False
+    lib.nnosc_set_previous(ctypes.c_void_p(previous))
+    mujoco.set_mjcb_passive(lib.nnosc_friction_passive)
+    return True
+
+
+def _keep_friction_callback() -> None:
+    """Before a C-friction step: our callback still installed, chained again behind a C callback that
+    replaced it; a Python one that replaced it is refused (the arm would have no friction)."""
+    lib = _native()
+    if lib is None or mujoco.get_mjcb_passive() is lib.nnosc_friction_passive:
+        return
+    log.warning("MuJoCo's passive-force callback was replaced; the plant's friction callback is chained again")
+    if not friction_callback_available():
+        raise NativeLibraryError(
+            "MuJoCo's passive-force callback was replaced by a Python function: this plant's friction "
+            "callback cannot run beside it (build the plant with friction_backend='numpy')"
+        )
+
+
+def friction_helper_status() -> tuple[bool, str]:
+    """``(available, why not)`` of the C friction helper in this process (builds it on first use)."""
+    if os.environ.get("TORCH_NNOSC_FRICTION", "") == "numpy":
+        return False, "off (TORCH_NNOSC_FRICTION=numpy): friction in numpy"
+    if _native() is None:
+        why = _native_helpers.why_unavailable("plant") or "it did not build"
+        return False, f"{why}; friction in numpy (slower)"
+    try:
+        _libmujoco()
+    except NativeLibraryError as exc:
+        return False, f"{exc}; friction in numpy (slower)"
+    return True, ""
 
 
 class _CPlantStruct(ctypes.Structure):
@@ -216,7 +267,7 @@ class Plant:
         noise_std: float | np.ndarray = 0.0,
         payload_mass: float = 0.0,
         payload_at: float = 0.0,
-        payload_offset=(0.0, 0.0, 0.05),
+        payload_offset: ArrayLike = (0.0, 0.0, 0.05),
         seed: int | None = 0,
         nthread: int | None = None,
         friction_backend: str = "auto",
@@ -376,7 +427,7 @@ class Plant:
         """Seconds since the last :meth:`reset` [s]."""
         return self.steps * self.control_period
 
-    def reset(self, q0=None) -> torch.Tensor:
+    def reset(self, q0: TensorLike | None = None) -> torch.Tensor:
         """Put every robot at rest at ``q0 (B, n) or (n,) [rad]`` (default: the ``home`` keyframe).
 
         Returns the first measurement ``(B, n)``.
@@ -419,7 +470,7 @@ class Plant:
             else out.to(device=self.device, dtype=self.dtype)
         )
 
-    def step(self, tau) -> torch.Tensor:
+    def step(self, tau: TensorLike) -> torch.Tensor:
         """Apply joint torques ``tau (B, n) [N m]`` for one control period; return the new reading.
 
         Raises :class:`NonFiniteError` (without stepping) if ``tau`` holds NaN/Inf, and after a
@@ -455,6 +506,8 @@ class Plant:
             ptr = tau.data_ptr()
         if self._payload_body is not None and not self._payload_on and self.time + 1e-12 >= self.payload_at:
             self._set_payload(True)
+        if self.friction_backend == "c" and self.friction:
+            _keep_friction_callback()  # someone may have set another mjcb_passive since
         if self._cstep is not None:
             rc = self._cstep(self._cstruct_ptr, ptr)
             if rc == 1:
@@ -555,7 +608,7 @@ class Plant:
             out = out + friction_torque(self._qvel, *self._friction_params, smoothing_velocity=self.friction_smoothing)
         return self._tensor(out)
 
-    def set_state(self, q=None, qd=None) -> None:
+    def set_state(self, q: TensorLike | None = None, qd: TensorLike | None = None) -> None:
         """Overwrite the true joint state ``(B, n)`` (scenario set-up and tests, not control)."""
         n, cpu = self.robot.n_dof, torch.device("cpu")
         if q is not None:
@@ -576,15 +629,15 @@ class Plant:
             raise ConfigError(f"invalid noise generator state ({exc})") from None
 
 
-def _plain_state(state: dict) -> dict:
+def _plain_state(state: Mapping[str, Any]) -> dict[str, Any]:
     # 128-bit PCG64 integers are stored as strings: checkpoints hold plain, portable data
     return {
         k: (_plain_state(v) if isinstance(v, dict) else (str(v) if isinstance(v, int) else v)) for k, v in state.items()
     }
 
 
-def _restore_state(state: dict) -> dict:
-    out = {}
+def _restore_state(state: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
     for k, v in state.items():
         if isinstance(v, dict):
             out[k] = _restore_state(v)

@@ -20,6 +20,14 @@ from torch_nnosc.workflow.config import ExperimentConfig
 __all__ = ["torch_dtype", "build_robot", "build_controller", "build_plant", "build_trajectory"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_CONTROLLERS: dict[str, type[TaskSpaceController]] = {
+    "nn_observer": NNObserverController,
+    "nn_filtered": NNFilteredController,
+    "lagrangian": LagrangianController,
+}
+# keys of a controller section that its constructor takes under the same name (the gains are specs:
+# ExperimentConfig.controller_specs)
+_OPTIONS = ("min_singular_value", "compile", "adapt")
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -36,33 +44,20 @@ def build_controller(cfg: ExperimentConfig, batch_size: int | None = None) -> Ta
 
     ``batch_size`` defaults to ``cfg.run.batch_size`` (per-robot gains need that size).
     """
-    c = cfg.controller
     B = cfg.run.batch_size if batch_size is None else batch_size
     if cfg.run.batch_size != B:
         cfg = _with_batch(cfg, B)
-    common = dict(
+    c = cfg.controller
+    specs = cfg.controller_specs()
+    options = {name: getattr(c, name) for name in _OPTIONS if hasattr(c, name)}
+    return _CONTROLLERS[c.type](
+        build_robot(cfg),
         dt=cfg.plant.control_period,
         batch_size=B,
-        min_singular_value=c.min_singular_value,
-        compile=c.compile,
         dtype=torch_dtype(cfg.run.dtype),
         device=cfg.run.device,
-        null_space=cfg.null_space_gains(),
-    )
-    robot = build_robot(cfg)
-    if c.type == "lagrangian":
-        return LagrangianController(robot, gains=cfg.lagrangian_gains(), filter=cfg.filter_spec(), **common)
-    if c.type == "nn_observer":
-        return NNObserverController(
-            robot, gains=cfg.observer_gains(), networks=cfg.network_spec(), adapt=c.adapt, **common
-        )
-    return NNFilteredController(
-        robot,
-        gains=cfg.filtered_gains(),
-        networks=cfg.network_spec(),
-        filter=cfg.filter_spec(),
-        adapt=c.adapt,
-        **common,
+        **options,
+        **specs,
     )
 
 
@@ -78,20 +73,10 @@ def build_plant(cfg: ExperimentConfig, batch_size: int | None = None):
     """The simulated arm of ``cfg.plant`` (MuJoCo)."""
     from torch_nnosc.sim.plant import Plant
 
-    p = cfg.plant
     return Plant(
         cfg.run.batch_size if batch_size is None else batch_size,
         build_robot(cfg),
-        control_period=p.control_period,
-        timestep=p.timestep,
-        friction=p.friction,
-        friction_smoothing=p.friction_smoothing,
-        quantize=p.quantize,
-        noise_std=p.noise_std,
-        payload_mass=p.payload_mass,
-        payload_at=p.payload_at,
-        seed=p.seed,
-        nthread=p.threads,
+        **cfg.plant.plant_kwargs(),
         dtype=torch_dtype(cfg.run.dtype),
         device=cfg.run.device,
     )

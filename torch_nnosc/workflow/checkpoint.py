@@ -28,10 +28,12 @@ import os
 import pickle
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
 from torch_nnosc import __version__
+from torch_nnosc._checks import positive_int
 from torch_nnosc._io import atomic_write
 from torch_nnosc.choices import ControllerType
 from torch_nnosc.control.controllers import TaskSpaceController
@@ -39,9 +41,9 @@ from torch_nnosc.errors import CheckpointError, ConfigError
 from torch_nnosc.workflow.build import build_controller
 from torch_nnosc.workflow.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 
-__all__ = ["save_checkpoint", "load_checkpoint", "load_controller", "load_weights_"]
+__all__ = ["LoadedController", "save_checkpoint", "load_checkpoint", "load_controller", "load_weights_"]
 
-FORMAT = "torch_nnosc.workflow.checkpoint"
+FORMAT = "torch_nnosc.checkpoint"  # the file format's name (0.1.0 on), not a module path
 FORMAT_VERSION = 2
 _REQUIRED = {
     "format": str,
@@ -151,16 +153,28 @@ def _plain_text(text: str, limit: int = 200) -> str:
 
 
 def load_weights_(
-    controller: TaskSpaceController, ckpt: dict, source: str = "checkpoint", run_state: bool = True
+    controller: TaskSpaceController,
+    ckpt: dict,
+    source: str = "checkpoint",
+    run_state: bool = True,
+    from_one_robot: bool = False,
 ) -> None:
     """Copy a checkpoint's weights (and, with ``run_state``, its observer/filter state) into ``controller``.
 
-    The checkpoint must fit the controller exactly (same buffers, same shapes) or a
+    The checkpoint must fit the controller exactly (same buffers, same shapes; with
+    ``from_one_robot``, a checkpoint of one robot fits every robot of the batch) or a
     :class:`CheckpointError` names the first mismatch. Gains, bounds and model parameters are not
     copied: they come from the controller's configuration (the saved one, or one with overrides).
     """
     expected = controller.state_dict()
     saved = ckpt["state_dict"]
+    if from_one_robot:  # (1, ...) -> (B, ...): each robot starts from the saved robot's state
+        saved = {
+            k: v.expand(expected[k].shape).clone()
+            if k in expected and v.ndim and v.shape[0] == 1 and v.shape[1:] == expected[k].shape[1:]
+            else v
+            for k, v in saved.items()
+        }
     missing = sorted(set(expected) - set(saved))
     unexpected = sorted(set(saved) - set(expected))
     if missing or unexpected:
@@ -181,20 +195,32 @@ def load_weights_(
     controller.load_state_dict({**expected, **state}, strict=True)
 
 
+class LoadedController(NamedTuple):
+    """What :func:`load_controller` returns (a named tuple: ``controller, ckpt, cfg = ...`` works too)."""
+
+    controller: TaskSpaceController  # ready to call: controller(q_measured, target) -> torques
+    checkpoint: dict  # the file's contents (weights, saved config, pass, metrics)
+    config: ExperimentConfig  # the saved config with the overrides applied
+
+
 def load_controller(
     path: str | os.PathLike,
     *,
+    batch_size: int | None = None,
     adapt: bool | None = True,
     compile: bool | None = None,
     expected_type: ControllerType | None = None,
     overrides: list[str] | None = None,
     continue_run: bool = False,
-) -> tuple[TaskSpaceController, dict, ExperimentConfig]:
+) -> LoadedController:
     """Rebuild the controller saved in ``path`` with its learned weights.
 
     Args:
+        batch_size: robots to control (default: as saved). A checkpoint of one robot loads for any
+            batch size, every robot starting from its weights; one of B > 1 robots only as B.
         adapt: keep adapting the weights online (default) or freeze them; ``None`` keeps the saved setting.
-        compile: override the saved ``controller.compile`` setting.
+        compile: override the saved ``controller.compile`` setting (compiling costs 20-60 s the first
+            time a configuration runs on a machine, then the cached step loads in well under a second).
         expected_type: refuse a checkpoint of another controller type.
         overrides: ``KEY=VALUE`` overrides of the saved config (as ``--set``); they apply to the
             controller's gains too, since only weights and state come from the checkpoint.
@@ -202,7 +228,7 @@ def load_controller(
             a new run at rest (the default).
 
     Returns:
-        ``(controller, checkpoint_dict, config)``.
+        :class:`LoadedController` ``(controller, checkpoint, config)``.
 
     Raises:
         CheckpointError: what :func:`load_checkpoint` refuses, a saved config that does not validate,
@@ -240,13 +266,19 @@ def load_controller(
     ):
         if now != before:  # an override: the weights fit only what they were learned for
             raise ConfigError(f"{source}: {key}: {path} holds weights for {before!r}, they cannot be loaded as {now!r}")
-    controller = build_controller(cfg, batch_size=int(ckpt["batch_size"]))
+    saved_batch = int(ckpt["batch_size"])
+    batch = saved_batch if batch_size is None else positive_int(batch_size, "batch_size")
+    if batch != saved_batch and saved_batch != 1:
+        raise CheckpointError(
+            f"{path}: holds the weights of {saved_batch} robots; it loads as batch_size={saved_batch}, not {batch}"
+        )
+    controller = build_controller(cfg, batch_size=batch)
     if ckpt.get("robot") is not None and ckpt["robot"] != controller.robot.name:
         raise CheckpointError(
             f"{path}: robot {_plain_text(ckpt['robot'], 40)!r} contradicts its saved config "
             f"(robot.model {cfg.robot.model!r} is {controller.robot.name!r})"
         )
-    load_weights_(controller, ckpt, str(path), run_state=continue_run)
+    load_weights_(controller, ckpt, str(path), run_state=continue_run, from_one_robot=batch != saved_batch)
     if not continue_run:
         controller.reset()
-    return controller, ckpt, cfg
+    return LoadedController(controller, ckpt, cfg)

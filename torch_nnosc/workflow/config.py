@@ -32,10 +32,13 @@ import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import TYPE_CHECKING, Any, Literal, Union
 
 import torch
 import yaml
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 from torch_nnosc._checks import check_memory, gain_tensor
 from torch_nnosc.choices import (
@@ -87,7 +90,9 @@ __all__ = [
     "PRESETS",
     "read_yaml",
     "resolve_gain",
+    "section_spec",
     "run_memory_bytes",
+    "config_stability_products",
 ]
 
 PRESETS: tuple[str, ...] = options(ControllerType)
@@ -184,6 +189,12 @@ _CONTROLLERS: dict[str, type] = {
     "nn_filtered": FilteredControllerConfig,
     "lagrangian": LagrangianControllerConfig,
 }
+# the gains spec of each controller type: task-space gains of the controller section, six wide
+_GAINS_SPECS: dict[str, type] = {
+    "nn_observer": ObserverGains,
+    "nn_filtered": FilteredGains,
+    "lagrangian": LagrangianGains,
+}
 
 
 @dataclass
@@ -222,9 +233,13 @@ class NetworksConfig:
     tau: TermConfig = field(default_factory=lambda: TermConfig(F=8000.0, F_rows=list(ORI_TENTH)))
 
 
+_PLANT_ARGUMENTS = {"threads": "nthread"}  # PlantConfig field -> Plant argument, where the names differ
+
+
 @dataclass
 class PlantConfig:
-    """The simulated arm (:class:`torch_nnosc.sim.plant.Plant`)."""
+    """The simulated arm (:class:`torch_nnosc.sim.plant.Plant`); every key is the ``Plant`` argument
+    of the same name (:meth:`plant_kwargs`)."""
 
     control_period: float = 1.0e-3
     timestep: float | None = None  # physics step [s]; None: the model's
@@ -236,6 +251,11 @@ class PlantConfig:
     payload_at: float = 0.0
     seed: int = 0
     threads: int | None = None  # MuJoCo batch threads (None: 1 below 64 robots, else all CPUs)
+
+    def plant_kwargs(self) -> dict[str, Any]:
+        """The section as :class:`~torch_nnosc.sim.plant.Plant`'s keyword arguments, by field name
+        (renamed where ``_PLANT_ARGUMENTS`` says)."""
+        return {_PLANT_ARGUMENTS.get(f.name, f.name): getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclass
@@ -328,73 +348,48 @@ class ExperimentConfig:
         return self
 
     # --- the specs the controllers take ------------------------------------------------------
+    # each one read from its section by field name (:func:`section_spec`): a new gain is a field of
+    # the spec and of the section, nothing here
     def network_spec(self) -> NetworkSpec:
         n = self.networks
-        gains = {}
-        for term in ("M", "B", "g", "tau"):
-            tc: TermConfig = getattr(n, term)
-            B = self.run.batch_size
-            gains[term] = NetworkGains(
-                F=resolve_gain(tc.F, B, f"networks.{term}.F"),
-                G=resolve_gain(tc.G, B, f"networks.{term}.G"),
-                kappa=resolve_gain(n.kappa if tc.kappa is None else tc.kappa, B, f"networks.{term}.kappa"),
-                W_bound=resolve_gain(tc.W_bound, B, f"networks.{term}.W_bound"),
-                V_bound=resolve_gain(tc.V_bound, B, f"networks.{term}.V_bound"),
-                F_rows=tc.F_rows,
-                F_cols=tc.F_cols,
-            )
-        return NetworkSpec(
-            hidden=n.hidden,
-            slope=n.slope,
-            init=n.init,
-            init_scale=n.init_scale,
-            seed=n.seed,
-            task_velocity_scale=n.task_velocity_scale,
-            joint_velocity_scale=n.joint_velocity_scale,
-            bound_mode=n.bound_mode,
-            gains=gains,
-        )
+        gains = {term: self._spec(_term_section(n, term), NetworkGains, f"networks.{term}") for term in _TERMS}
+        return self._spec(n, NetworkSpec, "networks", gains=gains)
 
     def observer_gains(self) -> ObserverGains:
-        c, B = self.controller, self.run.batch_size
-        assert isinstance(c, ObserverControllerConfig)
-        return ObserverGains(
-            **{
-                k: resolve_gain(getattr(c, k), B, f"controller.{k}", 6)
-                for k in ("lambda_1", "lambda_2", "l_D", "xdot_max")
-            }
-        )
+        assert isinstance(self.controller, ObserverControllerConfig)
+        return self._spec(self.controller, ObserverGains, "controller", width=6)
 
     def filter_spec(self) -> FilterSpec:
-        c = self.controller
-        assert not isinstance(c, ObserverControllerConfig)
-        return FilterSpec(
-            cutoff_hz=resolve_gain(c.filter_cutoff_hz, self.run.batch_size, "controller.filter_cutoff_hz"),
-            order=c.filter_order,
-        )
+        assert not isinstance(self.controller, ObserverControllerConfig)
+        return self._spec(self.controller, FilterSpec, "controller", prefix="filter_")
 
     def null_space_gains(self) -> NullSpaceGains:
-        ns, B = self.controller.null_space, self.run.batch_size
-        return NullSpaceGains(
-            Kp=resolve_gain(ns.Kp, B, "controller.null_space.Kp"),
-            Kv=resolve_gain(ns.Kv, B, "controller.null_space.Kv"),
-            filter=FilterSpec(
-                resolve_gain(ns.filter_cutoff_hz, B, "controller.null_space.filter_cutoff_hz"), ns.filter_order
-            ),
-        )
+        return self._spec(self.controller.null_space, NullSpaceGains, "controller.null_space")
 
     def filtered_gains(self) -> FilteredGains:
-        c = self.controller
-        assert isinstance(c, FilteredControllerConfig)
-        return FilteredGains(lam=resolve_gain(c.lam, self.run.batch_size, "controller.lam", 6))
+        assert isinstance(self.controller, FilteredControllerConfig)
+        return self._spec(self.controller, FilteredGains, "controller", width=6)
 
     def lagrangian_gains(self) -> LagrangianGains:
-        c = self.controller
-        assert isinstance(c, LagrangianControllerConfig)
-        B = self.run.batch_size
-        return LagrangianGains(
-            Kp=resolve_gain(c.Kp, B, "controller.Kp", 6), Kv=resolve_gain(c.Kv, B, "controller.Kv", 6)
-        )
+        assert isinstance(self.controller, LagrangianControllerConfig)
+        return self._spec(self.controller, LagrangianGains, "controller", width=6)
+
+    def controller_specs(self) -> dict[str, Any]:
+        """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``,
+        ``gains``, and ``networks`` (the learning controllers) and ``filter`` (the filtered-velocity ones)."""
+        kind = self.controller.type
+        specs: dict[str, Any] = {
+            "null_space": self.null_space_gains(),
+            "gains": self._spec(self.controller, _GAINS_SPECS[kind], "controller", width=6),
+        }
+        if kind != "lagrangian":
+            specs["networks"] = self.network_spec()
+        if kind != "nn_observer":
+            specs["filter"] = self.filter_spec()
+        return specs
+
+    def _spec(self, section: Any, spec: type[_Spec], key: str, **kwargs: Any) -> _Spec:
+        return section_spec(section, spec, self.run.batch_size, key, **kwargs)
 
 
 def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
@@ -428,6 +423,43 @@ def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
     factor = torch.exp((2 * torch.rand(batch, 1, generator=gen, dtype=torch.float64) - 1) * spread)
     out = base * factor
     return out.squeeze(-1) if width == 1 else out
+
+
+_Spec = typing.TypeVar("_Spec", bound="DataclassInstance")
+_TERMS = ("M", "B", "g", "tau")  # the four networks of eq. (17), as NetworksConfig and NetworkSpec.gains name them
+
+
+def section_spec(
+    section: Any, spec: type[_Spec], batch: int, key: str, *, width: int = 1, prefix: str = "", **given: Any
+) -> _Spec:
+    """The ``spec`` dataclass of a config ``section``, read by field name.
+
+    Each field ``name`` of ``spec`` is the value given in ``given``, else the section's field
+    ``prefix + name`` with a :class:`PerRobot` gain resolved for ``batch`` robots and ``width``
+    columns (:func:`resolve_gain`; its errors name ``key.prefix+name``), else — a nested spec the
+    section holds flat, as ``NullSpaceGains.filter`` — that spec read from the section's
+    ``name_*`` fields (``filter_cutoff_hz``, ``filter_order``). A spec field the section lacks is a
+    bug in this module, a :class:`TypeError`.
+    """
+    hints = typing.get_type_hints(spec)
+    kwargs = {}
+    for f in dataclasses.fields(spec):
+        name = prefix + f.name
+        if f.name in given:
+            kwargs[f.name] = given[f.name]
+        elif hasattr(section, name):
+            kwargs[f.name] = resolve_gain(getattr(section, name), batch, f"{key}.{name}", width)
+        elif dataclasses.is_dataclass(hints[f.name]):
+            kwargs[f.name] = section_spec(section, hints[f.name], batch, key, width=width, prefix=f"{name}_")
+        else:
+            raise TypeError(f"{type(section).__name__} has no field {name!r} for {spec.__name__}.{f.name}")
+    return spec(**kwargs)
+
+
+def _term_section(networks: NetworksConfig, term: str) -> TermConfig:
+    """``networks.<term>``, its ``kappa: null`` read as the shared ``networks.kappa``."""
+    tc: TermConfig = getattr(networks, term)
+    return tc if tc.kappa is not None else dataclasses.replace(tc, kappa=networks.kappa)
 
 
 # --- conversion -------------------------------------------------------------------------------
@@ -480,7 +512,7 @@ def _convert(value: Any, tp, key: str, source: str, default: Any = None):
         if not isinstance(value, list):
             raise _fail(source, key, f"expected a list, got {type(value).__name__} {_short(value)}")
         return [_convert(v, item, f"{key}[{i}]", source) for i, v in enumerate(value)]
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):  # a section's class
         if not isinstance(value, dict):
             raise _fail(source, key, f"expected a mapping, got {type(value).__name__}")
         # a partial section keeps the defaults of its parent's field (e.g. networks.M's own F, kappa)
@@ -662,8 +694,9 @@ def load_config(
     robot_name = robot or "puma560"
     if path is None:
         data, source = {}, "<defaults>"
-        if robot is not None and robot in ROBOTS and _preset_file("nn_observer", robot) is not None:
-            data, source = read_yaml(_preset_file("nn_observer", robot)), str(_preset_file("nn_observer", robot))
+        default_preset = _preset_file("nn_observer", robot) if robot is not None and robot in ROBOTS else None
+        if default_preset is not None:
+            data, source = read_yaml(default_preset), str(default_preset)
     else:
         p = Path(path)
         preset = None if p.is_file() else _preset_file(str(path), robot_name)
@@ -743,19 +776,34 @@ def run_memory_bytes(cfg: ExperimentConfig) -> int:
 
 
 def _validate(cfg: ExperimentConfig, source: str) -> None:
-    c, n, p, t, w, lg, r = cfg.controller, cfg.networks, cfg.plant, cfg.trajectory, cfg.warmup, cfg.logging, cfg.run
+    """Every check of a loaded config, section by section; the first that fails raises, naming the key."""
     if not cfg.name or "/" in cfg.name or cfg.name in (".", ".."):
         raise _fail(source, "name", f"must be a plain folder name, got {_short(cfg.name)}")
+    period = cfg.plant.control_period
+    _validate_controller(source, cfg.controller, period)
+    _validate_networks(source, cfg.networks)
+    _validate_plant(source, cfg.plant)
+    _validate_trajectory(source, cfg.trajectory)
+    _validate_warmup(source, cfg.warmup, period)
+    _validate_identify(source, cfg.identify, period)
+    _validate_run(source, cfg.logging, cfg.run)
+    _validate_size(source, cfg)
+    _validate_stability(source, cfg)
+
+
+def _validate_controller(source: str, c: ControllerConfig, period: float) -> None:
+    """The gains of ``controller`` (six-vectors where task-space), its velocity filter below Nyquist,
+    its null-space posture term and the singular-value floor."""
     for key in ("lambda_1", "lambda_2", "l_D", "xdot_max", "lam", "Kp", "Kv"):
         if hasattr(c, key):
             _vec6(source, f"controller.{key}", getattr(c, key))
-    if hasattr(c, "filter_cutoff_hz"):
+    if isinstance(c, (FilteredControllerConfig, LagrangianControllerConfig)):
         _positive(source, "controller.filter_cutoff_hz", c.filter_cutoff_hz)
-        if max(_gain_values(c.filter_cutoff_hz)) >= 0.5 / p.control_period:
+        if max(_gain_values(c.filter_cutoff_hz)) >= 0.5 / period:
             raise _fail(
                 source,
                 "controller.filter_cutoff_hz",
-                f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz",
+                f"must be below the Nyquist frequency {0.5 / period:g} Hz",
             )
         if c.filter_order not in (1, 2, 3):
             raise _fail(source, "controller.filter_order", f"must be 1, 2 or 3, got {c.filter_order}")
@@ -766,11 +814,15 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     if ns.filter_order not in (1, 2, 3):
         raise _fail(source, "controller.null_space.filter_order", f"must be 1, 2 or 3, got {ns.filter_order}")
     _positive(source, "controller.min_singular_value", c.min_singular_value)
+
+
+def _validate_networks(source: str, n: NetworksConfig) -> None:
+    """The networks' size and shared settings, then each network's gains and row/column scalings."""
     _at_least(source, "networks.hidden", n.hidden, 1, _MAX_HIDDEN)
     _at_least(source, "networks.seed", n.seed, 0)
     for key in ("slope", "init_scale", "task_velocity_scale", "joint_velocity_scale", "kappa"):
         _positive(source, f"networks.{key}", getattr(n, key))
-    for term in ("M", "B", "g", "tau"):
+    for term in _TERMS:
         tc: TermConfig = getattr(n, term)
         for key in ("F", "G", "W_bound", "V_bound"):
             _positive(source, f"networks.{term}.{key}", getattr(tc, key))
@@ -784,6 +836,11 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
                 _positive(source, f"networks.{term}.{key}", v)
         if tc.F_cols is not None and term in ("g", "tau"):
             raise _fail(source, f"networks.{term}.F_cols", "applies to the matrix networks M and B only")
+
+
+def _validate_plant(source: str, p: PlantConfig) -> None:
+    """The control period, the physics step (at most ``_MAX_SUBSTEPS`` per period) and the plant's
+    non-negative settings."""
     _positive(source, "plant.control_period", p.control_period)
     if p.timestep is not None:
         _positive(source, "plant.timestep", p.timestep)
@@ -799,23 +856,35 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     _at_least(source, "plant.seed", p.seed, 0)
     if p.threads is not None:
         _at_least(source, "plant.threads", p.threads, 0, 1024)
+
+
+def _validate_trajectory(source: str, t: TrajectoryConfig) -> None:
+    """The path's sizes and times, and its three-vectors."""
     for key in ("size", "period", "check_dt"):
         _positive(source, f"trajectory.{key}", getattr(t, key))
     _positive(source, "trajectory.ramp", t.ramp, allow_zero=True)
     for key in ("center_offset", "displacement"):
         if len(getattr(t, key)) != 3:
             raise _fail(source, f"trajectory.{key}", "needs three values [x, y, z] in metres")
+
+
+def _validate_warmup(source: str, w: WarmupConfig, period: float) -> None:
+    """The number of passes and a pass length of at least ten control periods and at most 1e6 s."""
     _at_least(source, "warmup.passes", w.passes, 0, 100_000)
     _positive(source, "warmup.seconds", w.seconds)
-    if w.seconds < 10 * p.control_period:
+    if w.seconds < 10 * period:
         raise _fail(
             source,
             "warmup.seconds",
-            f"{w.seconds:g} s is too short to measure: at least ten control periods ({10 * p.control_period:g} s)",
+            f"{w.seconds:g} s is too short to measure: at least ten control periods ({10 * period:g} s)",
         )
     if w.seconds > 1e6:
         raise _fail(source, "warmup.seconds", f"must be <= 1e6 s, got {w.seconds:g}")
-    ident = cfg.identify
+
+
+def _validate_identify(source: str, ident: IdentifyConfig, period: float) -> None:
+    """Distinct paths, the refit's settings, a run that keeps rows after ``drop_seconds`` and a
+    low-pass below Nyquist."""
     if not ident.paths or len(set(ident.paths)) != len(ident.paths):
         raise _fail(source, "identify.paths", f"needs one or more distinct trajectory shapes, got {ident.paths}")
     for key in ("seconds", "cutoff_hz", "g_init_scale", "tau_init_scale", "sign_gain"):
@@ -826,16 +895,26 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
         raise _fail(source, "identify.seconds", f"must be <= 1e5 s per logged run, got {ident.seconds:g}")
     if ident.drop_seconds >= ident.seconds:
         raise _fail(source, "identify.drop_seconds", f"{ident.drop_seconds:g} s leaves nothing of {ident.seconds:g} s")
-    if ident.cutoff_hz >= 0.5 / p.control_period:
-        raise _fail(source, "identify.cutoff_hz", f"must be below the Nyquist frequency {0.5 / p.control_period:g} Hz")
+    if ident.cutoff_hz >= 0.5 / period:
+        raise _fail(source, "identify.cutoff_hz", f"must be below the Nyquist frequency {0.5 / period:g} Hz")
     _at_least(source, "identify.decimate", ident.decimate, 1, 10_000)
     _at_least(source, "identify.seed", ident.seed, 0)
+
+
+def _validate_run(source: str, lg: LoggingConfig, r: RunConfig) -> None:
+    """The logging strides, the batch size, the threads, the divergence bound and the device."""
     _at_least(source, "logging.stride", lg.stride, 1)
     _at_least(source, "logging.model_stride", lg.model_stride, 0)
     _at_least(source, "run.batch_size", r.batch_size, 1, _MAX_BATCH)
     _at_least(source, "run.threads", r.threads, 1, 1024)
     _positive(source, "run.divergence_bound_m", r.divergence_bound_m)
     _check_device(source, r.device)
+
+
+def _validate_size(source: str, cfg: ExperimentConfig) -> None:
+    """Refuse a run this machine could not hold (the weights alone, then the whole run) before anything
+    is allocated."""
+    n, r = cfg.networks, cfg.run
     weight_bytes = r.batch_size * n.hidden * 8 * (4 * 13 + 2 * 12 + 2 * 36 + 2 * 6 + 12)  # ~W and V of all four
     if weight_bytes > _MAX_WEIGHT_BYTES:
         raise _fail(
@@ -846,23 +925,33 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     try:
         check_memory(
             run_memory_bytes(cfg),
-            f"a run of {r.batch_size} robots with {n.hidden} hidden nodes over {w.seconds:g} s at "
-            f"{p.control_period:g} s per step",
+            f"a run of {r.batch_size} robots with {n.hidden} hidden nodes over {cfg.warmup.seconds:g} s at "
+            f"{cfg.plant.control_period:g} s per step",
         )
     except ConfigError as exc:
         raise _fail(source, "run.batch_size, networks.hidden, warmup.seconds", str(exc)) from None
+
+
+def _validate_stability(source: str, cfg: ExperimentConfig) -> None:
+    """The forward-Euler products of the config's gains, checked by ``run.stability_policy``."""
     try:
-        products = stability_products(
-            p.control_period,
-            cfg.network_spec() if c.type != "lagrangian" else None,
-            cfg.observer_gains() if c.type == "nn_observer" else None,
-            r.batch_size,
-        )
-        check_stability(products, r.stability_policy)
+        check_stability(config_stability_products(cfg), cfg.run.stability_policy)
     except StabilityError as exc:
         raise StabilityError(f"{source}: {exc}") from None
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+
+
+def config_stability_products(cfg: ExperimentConfig) -> dict[str, float]:
+    """:func:`~torch_nnosc.control.specs.stability_products` of ``cfg``'s networks and observer, worst
+    robot of ``run.batch_size``."""
+    c = cfg.controller
+    return stability_products(
+        cfg.plant.control_period,
+        cfg.network_spec() if c.type != "lagrangian" else None,
+        cfg.observer_gains() if c.type == "nn_observer" else None,
+        cfg.run.batch_size,
+    )
 
 
 def _check_device(source: str, device: str) -> None:

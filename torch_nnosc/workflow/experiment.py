@@ -36,18 +36,21 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import gc
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from torch_nnosc._checks import TensorLike
 from torch_nnosc._machine import describe
-from torch_nnosc.control.controllers import TaskSpaceController
+from torch_nnosc.control.controllers import TaskSpaceController, _NNController
 from torch_nnosc.control.trajectory import Trajectory
 from torch_nnosc.errors import NNOSCError
 from torch_nnosc.model.dynamics import TaskSpaceDynamics
@@ -57,6 +60,11 @@ from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
 from torch_nnosc.workflow.config import ExperimentConfig, config_to_dict
 from torch_nnosc.workflow.logger import NullLogger, RunLogger
+
+if TYPE_CHECKING:
+    from torch_nnosc.sim.plant import Plant
+
+Progress = Callable[[int, int, float], None]  # (steps done, steps in all, current ‖e_pos‖ [mm])
 
 __all__ = [
     "RunMetrics",
@@ -143,7 +151,7 @@ class RunRecord:
 
 
 @contextlib.contextmanager
-def _collector_off():
+def _collector_off() -> Iterator[None]:
     was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -157,18 +165,18 @@ _MODEL_ROWS = 4096  # model comparisons held (steps × robots) before one batche
 
 
 def closed_loop_run(
-    plant,
+    plant: Plant,
     controller: TaskSpaceController,
     trajectory: Trajectory,
     seconds: float,
-    q0=None,
+    q0: TensorLike | None = None,
     *,
     logger: RunLogger | None = None,
     step_offset: int = 0,
     stride: int = 10,
     model_stride: int = 0,
     divergence_bound_m: float = 0.1,
-    progress: Callable[[int, int, float], None] | None = None,
+    progress: Progress | None = None,
     progress_every: int = 200,
     on_step: Callable[[int, torch.Tensor], None] | None = None,
 ) -> RunRecord:
@@ -185,238 +193,375 @@ def closed_loop_run(
             the controller was given (a recorder: it may read ``controller.last`` and the plant's torques).
     """
     logger = logger or NullLogger()
-    dt = plant.control_period
-    n = int(round(seconds / dt))
-    B, n_dof = plant.batch_size, plant.robot.n_dof
-    t = np.arange(n) * dt
-    samples = trajectory.sample(torch.from_numpy(t))
-    p_des, R_des = samples.p.numpy(), samples.R
-    targets = samples.to(controller.dtype, controller.device)
-    # contiguous (1, ...) views, one C call per field (TaskTarget.row per step costs ~30 µs); with the
-    # collector on, its passes over the new objects tripled the cost (6.5 against 2.1 µs per step)
-    with _collector_off():
-        rows = [TaskTarget(*parts) for parts in zip(*(x.unsqueeze(1).unbind(0) for x in targets), strict=True)]
-    has_nets = hasattr(controller, "networks")
-    model = (
-        TaskSpaceDynamics(plant.robot, dtype=torch.float64, check_singular=False)
-        if (model_stride and has_nets)
-        else None
-    )
-
-    p_act = np.full((n, B, 3), np.nan)
-    e_pos = np.full((n, B), np.nan)
-    e_ori = np.full((n, B), np.nan)
-    R_chunk = np.zeros((_CHUNK, B, 3, 3))
-    tau_chunk = np.zeros((_CHUNK + 1, B, n_dof))  # row 0: the last command of the previous chunk
-    q_chunk = np.zeros((_CHUNK, B, n_dof)) if plant.robot.is_redundant else None
-    null_kin = Kinematics(plant.robot) if q_chunk is not None else None
-    m = (n + stride - 1) // stride
-    stride_t = np.arange(m) * stride * dt
-    torque = np.full((m, B, n_dof), np.nan)
-    norm_names = controller.networks.weight_norm_names if has_nets else ()
-    norm_tags = [f"weights/{name}" for name in norm_names]
-    norm_table = np.full((len(norm_names), m, B), np.nan)  # row j: ‖·‖ of norm_names[j] at each recorded step
-    k_model = (n + model_stride - 1) // model_stride if model is not None else 0
-    model_t = np.arange(k_model) * (model_stride or 1) * dt
-    g_rel, M_rel, gt_rel = (np.full((k_model, B), np.nan) for _ in range(3))
-    model_at: list[int] = []  # the model steps reached, and the state and estimates at each
-    model_samples: dict[str, list[torch.Tensor]] = {name: [] for name in ("q", "qd", "g", "M", "tau")}
-    stats = {"sat_rows": np.zeros(B), "max_step": np.zeros(B), "step_ratio": np.zeros(B), "null_dev": 0.0}
-    limit = plant.torque_limit
-    first_period = int(round(trajectory.period / dt))
-    diverged_at = np.full(B, n)  # step at which each robot crossed the bound (n: never)
-    q_home = plant.robot.keyframe("home")
-    status, message, done = "ok", "", n
-
-    q = plant.reset(q0)
-    controller.reset()
-    c_dtype, c_device = controller.dtype, controller.device  # fixed for the run; properties cost µs per step
-    if n:
-        rows[0] = controller._check_target(rows[0])  # the strict path below takes what forward would
-        q = q.to(device=c_device, dtype=c_dtype).contiguous()
+    run = _Run(plant, controller, trajectory, seconds, stride, model_stride, divergence_bound_m)
+    q = run.start(q0)
     wall0 = time.perf_counter()
+    run.loop(q, logger, step_offset, progress, progress_every, on_step)
+    run.finish()
+    wall = time.perf_counter() - wall0
+    ep, eo = run.valid_errors()
+    run.log_orientation(eo, logger, step_offset)
+    return run.record(run.metrics(ep, eo, wall))
 
-    def finish_chunk(start: int, stop: int, poses: int | None = None) -> None:
+
+class _Run:
+    """One closed-loop run of :func:`closed_loop_run`: its targets and buffers (:meth:`__init__`), the
+    step loop (:meth:`loop`), what is computed a chunk at a time (:meth:`_finish_chunk`,
+    :meth:`_compare_model`) and the summary (:meth:`metrics`, :meth:`record`). The loop itself does
+    only what each step needs; everything else happens at a stride, a chunk, or a failure."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        controller: TaskSpaceController,
+        trajectory: Trajectory,
+        seconds: float,
+        stride: int,
+        model_stride: int,
+        divergence_bound_m: float,
+    ):
+        self.plant, self.controller, self.trajectory = plant, controller, trajectory
+        self.stride, self.model_stride, self.bound = stride, model_stride, divergence_bound_m
+        dt = self.dt = plant.control_period
+        n = self.n = int(round(seconds / dt))
+        B, n_dof = self.B, self.n_dof = plant.batch_size, plant.robot.n_dof
+        self.t = np.arange(n) * dt
+        samples = trajectory.sample(torch.from_numpy(self.t))
+        self.p_des, self.R_des = samples.p.numpy(), samples.R
+        targets = samples.to(controller.dtype, controller.device)
+        # contiguous (1, ...) views, one C call per field (TaskTarget.row per step costs ~30 µs); with the
+        # collector on, its passes over the new objects tripled the cost (6.5 against 2.1 µs per step)
+        with _collector_off():
+            self.rows = [TaskTarget(*parts) for parts in zip(*(x.unsqueeze(1).unbind(0) for x in targets), strict=True)]
+        nn_controller = controller if isinstance(controller, _NNController) else None  # one with networks
+        self.nn_controller = nn_controller
+        self.model = (
+            TaskSpaceDynamics(plant.robot, dtype=torch.float64, check_singular=False)
+            if (model_stride and nn_controller is not None)
+            else None
+        )
+        self.p_act = np.full((n, B, 3), np.nan)
+        self.e_pos = np.full((n, B), np.nan)
+        self.e_ori = np.full((n, B), np.nan)
+        self.R_chunk = np.zeros((_CHUNK, B, 3, 3))
+        self.tau_chunk = np.zeros((_CHUNK + 1, B, n_dof))  # row 0: the last command of the previous chunk
+        self.q_chunk = np.zeros((_CHUNK, B, n_dof)) if plant.robot.is_redundant else None
+        self.null_kin = Kinematics(plant.robot) if self.q_chunk is not None else None
+        m = (n + stride - 1) // stride
+        self.stride_t = np.arange(m) * stride * dt
+        self.torque = np.full((m, B, n_dof), np.nan)
+        self.norm_names = nn_controller.networks.weight_norm_names if nn_controller is not None else ()
+        self.norm_tags = [f"weights/{name}" for name in self.norm_names]
+        self.norm_table = np.full((len(self.norm_names), m, B), np.nan)  # row j: ‖·‖ of norm_names[j] per record
+        k_model = (n + model_stride - 1) // model_stride if self.model is not None else 0
+        self.model_t = np.arange(k_model) * (model_stride or 1) * dt
+        self.g_rel, self.M_rel, self.gt_rel = (np.full((k_model, B), np.nan) for _ in range(3))
+        self.model_at: list[int] = []  # the model steps reached, and the state and estimates at each
+        self.model_samples: dict[str, list[torch.Tensor]] = {name: [] for name in ("q", "qd", "g", "M", "tau")}
+        self.sat_rows, self.max_step, self.step_ratio = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.null_dev = 0.0  # the largest null-space posture deviation [rad]
+        self.limit = plant.torque_limit
+        self.first_period = int(round(trajectory.period / dt))
+        self.diverged_at = np.full(B, n)  # step at which each robot crossed the bound (n: never)
+        self.q_home = plant.robot.keyframe("home")
+        self.status, self.message, self.done = "ok", "", n
+        self.chunk_start = 0
+
+    def start(self, q0: TensorLike | None) -> torch.Tensor:
+        """Reset the plant (to ``q0`` at rest) and the controller (weights kept); the first reading."""
+        q = self.plant.reset(q0)
+        c = self.controller
+        c.reset()
+        if self.n:
+            self.rows[0] = c._check_target(self.rows[0])  # the strict path below takes what forward would
+            q = q.to(device=c.device, dtype=c.dtype).contiguous()
+        return q
+
+    def loop(
+        self,
+        q: torch.Tensor,
+        logger: RunLogger,
+        step_offset: int,
+        progress: Progress | None,
+        progress_every: int,
+        on_step: Callable[[int, torch.Tensor], None] | None,
+    ) -> None:
+        """The control loop: per step the true pose, the divergence check, the control step, the plant step
+        and the commanded torque; the rest at a stride, per chunk or on a failure. Stops when every robot
+        has diverged or a step fails for the whole batch (``status``, ``message``, ``done``)."""
+        plant, controller, rows, n, B, dt = self.plant, self.controller, self.rows, self.n, self.B, self.dt
+        p_act, p_des, e_pos, R_chunk, tau_chunk, q_chunk = (
+            self.p_act,
+            self.p_des,
+            self.e_pos,
+            self.R_chunk,
+            self.tau_chunk,
+            self.q_chunk,
+        )
+        bound, stride, model, model_stride = self.bound, self.stride, self.model, self.model_stride
+        c_dtype, c_device = controller.dtype, controller.device  # fixed for the run; properties cost µs per step
+        chunk_start = 0
+        held_seen = 0
+        hold_before = controller.hold_failed_rows
+        controller.hold_failed_rows = B > 1  # one robot's failed step must not stop the others
+        # as in a real-time loop: collector passes over the run's many small tensors cost more than steps
+        with _collector_off():
+            try:
+                for k in range(n):
+                    j = k - chunk_start
+                    if j == _CHUNK:
+                        self._finish_chunk(chunk_start, k)
+                        chunk_start, j = k, 0
+                    plant.ee_pose_into(p_act[k], R_chunk[j])
+                    d = p_act[k] - p_des[k]
+                    err = np.sqrt(np.einsum("bi,bi->b", d, d))
+                    e_pos[k] = err
+                    if not (err <= bound).all() and self._over_bound(k, err):  # NaN counts as over
+                        break
+                    try:
+                        tau = controller.step_tensor(q, rows[k])
+                    except NNOSCError as exc:  # a batch of one (or an error without rows): the run stops
+                        self._stop(k, f"stopped at t = {k * dt:.3f} s: {exc}", exc.rows)
+                        break
+                    if controller.held_events != held_seen:  # a robot's step failed: it is held, the others go on
+                        held_seen = controller.held_events
+                        if self._held(k):
+                            break
+                    q_in = q
+                    try:
+                        q = plant.step(tau)
+                    except NNOSCError as exc:
+                        if not self._plant_failed(k, exc):
+                            break
+                        q = plant.measure()
+                    if q.dtype != c_dtype or q.device != c_device:
+                        q = q.to(device=c_device, dtype=c_dtype)
+                    plant.commanded_torque_into(tau_chunk[j + 1])
+                    if q_chunk is not None:
+                        plant.joint_positions_into(q_chunk[j])
+                    if k % stride == 0:
+                        self._record_stride(k, j, err, logger, step_offset)
+                    if model is not None and k % model_stride == 0:  # compared with the model in batches
+                        self._sample_model(k)
+                    if on_step is not None:
+                        on_step(k, q_in)
+                    if progress is not None and (k % progress_every == 0 or k == n - 1):
+                        progress(k + 1, n, float(np.nanmax(err)) * 1e3)
+                self.chunk_start = chunk_start
+            finally:
+                controller.hold_failed_rows = hold_before
+
+    # --- the rare events of the loop -------------------------------------------------------------
+    def _over_bound(self, k: int, err: np.ndarray) -> bool:
+        """Mark the robots that crossed the divergence bound at step ``k``; True when none is left."""
+        n, diverged_at = self.n, self.diverged_at
+        new = ~(err <= self.bound) & (diverged_at == n)
+        if new.any():
+            diverged_at[new] = k
+            worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.inf
+            self.message = (
+                f"position error {worst * 1e3:.1f} mm exceeds the divergence bound "
+                f"{self.bound * 1e3:.0f} mm at t = {k * self.dt:.3f} s (robots "
+                f"{np.flatnonzero(diverged_at < n)[:8].tolist()})"
+            )
+        return self._all_diverged(k)
+
+    def _held(self, k: int) -> bool:
+        """Mark the robots whose control step failed at step ``k`` (held by the controller); True when
+        none is left."""
+        newly = self.controller.held_rows.cpu().numpy() & (self.diverged_at == self.n)
+        if newly.any():
+            self.diverged_at[newly] = k
+            self.message = (
+                f"control step failed at t = {k * self.dt:.3f} s for robots {np.flatnonzero(newly)[:8].tolist()}"
+            )
+        return self._all_diverged(k)
+
+    def _plant_failed(self, k: int, exc: NNOSCError) -> bool:
+        """Mark the robots whose simulation failed at step ``k``; True when the others go on."""
+        self._mark(k, exc.rows)
+        if self.B > 1 and exc.rows and not (self.diverged_at < self.n).all():
+            # MuJoCo reset the diverged simulations and stepped the others: go on without them
+            self.message = f"simulation of robots {exc.rows[:8]} diverged at t = {k * self.dt:.3f} s"
+            return True
+        self.status, self.done, self.message = "diverged", k, f"stopped at t = {k * self.dt:.3f} s: {exc}"
+        return False
+
+    def _all_diverged(self, k: int) -> bool:
+        if (self.diverged_at < self.n).all():
+            self.status, self.done = "diverged", k
+            return True
+        return False
+
+    def _stop(self, k: int, message: str, robots: list[int] | None) -> None:
+        """The run stops at step ``k`` (before its control or plant step); ``robots`` (None: all) diverged."""
+        self.status, self.done, self.message = "diverged", k, message
+        self._mark(k, robots)
+
+    def _mark(self, k: int, robots: list[int] | None) -> None:
+        B, n, diverged_at = self.B, self.n, self.diverged_at
+        bad = [r for r in (robots or range(B)) if 0 <= r < B]
+        diverged_at[[r for r in bad if diverged_at[r] == n]] = k
+
+    # --- at a stride ------------------------------------------------------------------------------
+    def _record_stride(self, k: int, j: int, err: np.ndarray, logger: RunLogger, step_offset: int) -> None:
+        """Step ``k`` (row ``j`` of the chunk) is a recorded one: its torque, weight norms and log."""
+        i = k // self.stride
+        self.torque[i] = self.tau_chunk[j + 1]
+        scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
+        if self.nn_controller is not None:
+            now = self.nn_controller.networks.weight_norms_stacked().detach().cpu().numpy()  # (8, B)
+            self.norm_table[:, i] = now
+            scalars.update(zip(self.norm_tags, now.max(axis=1).tolist(), strict=True))
+        logger.scalars(scalars, step_offset + k)
+
+    def _sample_model(self, k: int) -> None:
+        """Keep the true state and the networks' estimates of step ``k``, compared in batches."""
+        assert self.nn_controller is not None  # a model comparison needs networks
+        truth, est = self.plant.ground_truth(), self.nn_controller.last_terms
+        assert est is not None  # set by the step just taken
+        self.model_at.append(k // self.model_stride)
+        for name, value in zip(self.model_samples, (truth.q, truth.qd, est.g, est.M, est.tau), strict=True):
+            self.model_samples[name].append(value.detach().to("cpu", torch.float64, copy=True))
+        if len(self.model_at) * self.B >= _MODEL_ROWS:
+            self._compare_model()
+
+    # --- a chunk at a time --------------------------------------------------------------------------
+    def _finish_chunk(self, start: int, stop: int, poses: int | None = None) -> None:
         """Errors, saturation and torque steps of the steps ``start:stop`` (orientation errors of
         ``poses`` steps, default the same), vectorised."""
+        tau_chunk, q_chunk, limit = self.tau_chunk, self.q_chunk, self.limit
         c = stop - start
         p = c if poses is None else poses
         if p > 0:
-            e_ori[start : start + p] = rotation_angle(
-                R_des[start : start + p, None], torch.from_numpy(R_chunk[:p])
+            self.e_ori[start : start + p] = rotation_angle(
+                self.R_des[start : start + p, None], torch.from_numpy(self.R_chunk[:p])
             ).numpy()
         if c <= 0:
             return
-        live = (start + np.arange(c))[:, None] < diverged_at[None, :]  # (c, B): a diverged robot stops counting
+        live = (start + np.arange(c))[:, None] < self.diverged_at[None, :]  # (c, B): a diverged robot stops counting
         taus = tau_chunk[1 : c + 1]
-        stats["sat_rows"] += ((np.abs(taus) > limit).any(axis=2) & live).sum(axis=0)
+        self.sat_rows += ((np.abs(taus) > limit).any(axis=2) & live).sum(axis=0)
         jumps = np.abs(np.diff(tau_chunk[: c + 1], axis=0)) * live[:, :, None]  # (c, B, n): |τ[k] − τ[k−1]|
-        first = max(first_period - start, 0)
+        first = max(self.first_period - start, 0)
         if first < c:
-            np.maximum(stats["max_step"], jumps[first:].max(axis=(0, 2)), out=stats["max_step"])
+            np.maximum(self.max_step, jumps[first:].max(axis=(0, 2)), out=self.max_step)
             ratio = (jumps[first:] / limit).max(axis=(0, 2))
-            np.maximum(stats["step_ratio"], ratio, out=stats["step_ratio"])
+            np.maximum(self.step_ratio, ratio, out=self.step_ratio)
         tau_chunk[0] = tau_chunk[c]
         if q_chunk is not None and live.any():  # the posture error's null-space part, (I − J⁺J)(q − q_home)
+            assert self.null_kin is not None  # built with q_chunk
             qs = torch.from_numpy(q_chunk[:c][live])
-            J = null_kin.jacobian(qs)
+            J = self.null_kin.jacobian(qs)
             J_inv, _ = jacobian_inverse_tensor(J)
-            dq = (qs - torch.from_numpy(q_home)).unsqueeze(-1)
+            dq = (qs - torch.from_numpy(self.q_home)).unsqueeze(-1)
             null = dq - J_inv @ (J @ dq)
-            stats["null_dev"] = max(stats["null_dev"], float(null.abs().max()))
+            self.null_dev = max(self.null_dev, float(null.abs().max()))
 
-    def compare_model() -> None:
+    def _compare_model(self) -> None:
         """The relative errors of ĝx, M̂x and ĝx + τ̂x at the model steps sampled since the last call,
         against the rigid-body model: one batched evaluation (one per step cost ~4 ms at B = 1)."""
-        if not model_at:
+        if not self.model_at:
             return
-        rows_at = np.asarray(model_at)
-        q_m, qd_m, gh, Mh, th = (torch.cat(model_samples[name]) for name in model_samples)
-        terms = model.terms_tensor(q_m, qd_m)
-        shape = (len(rows_at), B)
-        g_rel[rows_at] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).view(shape).numpy()
+        assert self.model is not None  # model_at fills only with a model
+        rows_at = np.asarray(self.model_at)
+        q_m, qd_m, gh, Mh, th = (torch.cat(self.model_samples[name]) for name in self.model_samples)
+        terms = self.model.terms_tensor(q_m, qd_m)
+        shape = (len(rows_at), self.B)
+        self.g_rel[rows_at] = ((gh - terms.gx).norm(dim=-1) / terms.gx.norm(dim=-1)).view(shape).numpy()
         M_err = (Mh - terms.Mx).flatten(1).norm(dim=-1) / terms.Mx.flatten(1).norm(dim=-1)
-        M_rel[rows_at] = M_err.view(shape).numpy()
+        self.M_rel[rows_at] = M_err.view(shape).numpy()
         both = terms.gx + terms.tau_x
-        gt_rel[rows_at] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).view(shape).numpy()
-        model_at.clear()
-        for samples in model_samples.values():
+        self.gt_rel[rows_at] = ((gh + th - both).norm(dim=-1) / both.norm(dim=-1)).view(shape).numpy()
+        self.model_at.clear()
+        for samples in self.model_samples.values():
             samples.clear()
 
-    chunk_start = 0
-    held_seen = 0
-    hold_before = controller.hold_failed_rows
-    controller.hold_failed_rows = B > 1  # one robot's failed step must not stop the others
-    # as in a real-time loop: collector passes over the run's many small tensors cost more than steps
-    with _collector_off():
-        try:
-            for k in range(n):
-                j = k - chunk_start
-                if j == _CHUNK:
-                    finish_chunk(chunk_start, k)
-                    chunk_start, j = k, 0
-                plant.ee_pose_into(p_act[k], R_chunk[j])
-                d = p_act[k] - p_des[k]
-                err = np.sqrt(np.einsum("bi,bi->b", d, d))
-                e_pos[k] = err
-                if not (err <= divergence_bound_m).all():  # NaN counts as over
-                    new = ~(err <= divergence_bound_m) & (diverged_at == n)
-                    if new.any():
-                        diverged_at[new] = k
-                        worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.inf
-                        message = (
-                            f"position error {worst * 1e3:.1f} mm exceeds the divergence bound "
-                            f"{divergence_bound_m * 1e3:.0f} mm at t = {k * dt:.3f} s (robots "
-                            f"{np.flatnonzero(diverged_at < n)[:8].tolist()})"
-                        )
-                    if (diverged_at < n).all():
-                        status, done = "diverged", k
-                        break
-                try:
-                    tau = controller.step_tensor(q, rows[k])
-                except NNOSCError as exc:  # a batch of one (or an error without rows): the run stops
-                    status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
-                    bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
-                    diverged_at[[r for r in bad if diverged_at[r] == n]] = k
-                    break
-                if controller.held_events != held_seen:  # a robot's step failed: it is held, the others go on
-                    held_seen = controller.held_events
-                    newly = controller.held_rows.cpu().numpy() & (diverged_at == n)
-                    if newly.any():
-                        diverged_at[newly] = k
-                        message = (
-                            f"control step failed at t = {k * dt:.3f} s for robots {np.flatnonzero(newly)[:8].tolist()}"
-                        )
-                    if (diverged_at < n).all():
-                        status, done = "diverged", k
-                        break
-                q_in = q
-                try:
-                    q = plant.step(tau)
-                except NNOSCError as exc:
-                    bad = [r for r in (exc.rows or range(B)) if 0 <= r < B]
-                    diverged_at[[r for r in bad if diverged_at[r] == n]] = k
-                    if B > 1 and exc.rows and not (diverged_at < n).all():
-                        # MuJoCo reset the diverged simulations and stepped the others: go on without them
-                        message = f"simulation of robots {exc.rows[:8]} diverged at t = {k * dt:.3f} s"
-                        q = plant.measure()
-                    else:
-                        status, done, message = "diverged", k, f"stopped at t = {k * dt:.3f} s: {exc}"
-                        break
-                if q.dtype != c_dtype or q.device != c_device:
-                    q = q.to(device=c_device, dtype=c_dtype)
-                plant.commanded_torque_into(tau_chunk[j + 1])
-                if q_chunk is not None:
-                    plant.joint_positions_into(q_chunk[j])
-                if k % stride == 0:
-                    i = k // stride
-                    torque[i] = tau_chunk[j + 1]
-                    scalars = {"error/pos_mm": float(np.nanmax(err)) * 1e3}
-                    if has_nets:
-                        now = controller.networks.weight_norms_stacked().detach().cpu().numpy()  # (8, B)
-                        norm_table[:, i] = now
-                        scalars.update(zip(norm_tags, now.max(axis=1).tolist(), strict=True))
-                    logger.scalars(scalars, step_offset + k)
-                if model is not None and k % model_stride == 0:  # compared with the model in batches
-                    truth, est = plant.ground_truth(), controller.last_terms
-                    model_at.append(k // model_stride)
-                    for name, value in zip(model_samples, (truth.q, truth.qd, est.g, est.M, est.tau), strict=True):
-                        model_samples[name].append(value.detach().to("cpu", torch.float64, copy=True))
-                    if len(model_at) * B >= _MODEL_ROWS:
-                        compare_model()
-                if on_step is not None:
-                    on_step(k, q_in)
-                if progress is not None and (k % progress_every == 0 or k == n - 1):
-                    progress(k + 1, n, float(np.nanmax(err)) * 1e3)
-        finally:
-            controller.hold_failed_rows = hold_before
-    # a break leaves step `done` with a recorded pose but without a torque
-    last = n if status == "ok" else done
-    finish_chunk(chunk_start, last, min(done + 1, n) - chunk_start if status != "ok" else None)
-    compare_model()
-    wall = time.perf_counter() - wall0
+    # --- after the loop -------------------------------------------------------------------------------
+    def finish(self) -> None:
+        """The last (partial) chunk and the model comparisons still held."""
+        n, done = self.n, self.done
+        # a break leaves step `done` with a recorded pose but without a torque
+        last = n if self.status == "ok" else done
+        self._finish_chunk(self.chunk_start, last, min(done + 1, n) - self.chunk_start if self.status != "ok" else None)
+        self._compare_model()
 
-    # per robot: errors up to its divergence; the log of the ori error at the recorded stride
-    valid = np.arange(n)[:, None] < diverged_at[None, :]
-    ep, eo = np.where(valid, e_pos, np.nan), np.where(valid, e_ori, np.nan)
-    for i in range(0, min(done, n), stride):
-        logger.late_scalars({"error/ori_deg": math.degrees(float(np.nanmax(eo[i])))}, step_offset + i)
-    metrics = _summarise(ep[:done], eo[:done], first_period)
-    metrics.status, metrics.message, metrics.seconds, metrics.wall_seconds = status, message, done * dt, wall
-    if status == "ok" and (diverged_at < n).any():
-        metrics.status = "diverged"
-    metrics.diverged_robots = int((diverged_at < n).sum())
-    metrics.saturation_fraction = float(stats["sat_rows"].max() / max(done, 1))
-    metrics.max_torque_step = float(stats["max_step"].max())
-    metrics.per_robot_saturation_fraction = (stats["sat_rows"] / max(done, 1)).tolist()
-    metrics.per_robot_max_torque_step = stats["max_step"].tolist()
-    metrics.per_robot_torque_step_ratio = stats["step_ratio"].tolist()
-    metrics.per_robot_diverged = (diverged_at < n).tolist()
-    if done and metrics.saturation_fraction >= SATURATION_WARNING:
-        fractions = stats["sat_rows"] / done
-        robots = f" (robots {np.flatnonzero(fractions >= SATURATION_WARNING)[:8].tolist()})" if B > 1 else ""
-        metrics.warnings.append(
-            f"the commanded torque saturated on {100 * metrics.saturation_fraction:.1f} % of the steps{robots}: "
-            "bang-bang torque between the limits rather than tracking (see the gains)"
+    def valid_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(e_pos, e_ori)`` of each robot up to its divergence (NaN after)."""
+        valid = np.arange(self.n)[:, None] < self.diverged_at[None, :]
+        return np.where(valid, self.e_pos, np.nan), np.where(valid, self.e_ori, np.nan)
+
+    def log_orientation(self, eo: np.ndarray, logger: RunLogger, step_offset: int) -> None:
+        """The orientation error at the recorded stride (computed a chunk at a time, so logged late)."""
+        for i in range(0, min(self.done, self.n), self.stride):
+            logger.late_scalars({"error/ori_deg": math.degrees(float(np.nanmax(eo[i])))}, step_offset + i)
+
+    def metrics(self, ep: np.ndarray, eo: np.ndarray, wall: float) -> RunMetrics:
+        """The run's summary from the valid errors ``ep``, ``eo`` (:meth:`valid_errors`)."""
+        done, n, dt = self.done, self.n, self.dt
+        metrics = _summarise(ep[:done], eo[:done], self.first_period)
+        metrics.status, metrics.message, metrics.seconds, metrics.wall_seconds = (
+            self.status,
+            self.message,
+            done * dt,
+            wall,
         )
-    if q_chunk is not None:
-        metrics.null_space_max_rad = stats["null_dev"]
-    payload_at = float(getattr(plant, "payload_at", 0.0))
-    if getattr(plant, "payload_mass", 0.0) > 0 and 0 < payload_at < done * dt:
-        metrics.payload = _payload_metrics(ep[:done], dt, payload_at, trajectory.period)
-    if has_nets:
-        metrics.weight_norms = {k: float(v.max()) for k, v in controller.networks.weight_norms().items()}
-    if model is not None and np.isfinite(g_rel).any():
-        metrics.model_error = {
-            "g_rel_mean": float(np.nanmean(g_rel)),
-            "g_rel_max": float(np.nanmax(g_rel)),
-            "M_rel_mean": float(np.nanmean(M_rel)),
-            "M_rel_max": float(np.nanmax(M_rel)),
-            "g_plus_tau_rel_mean": float(np.nanmean(gt_rel)),
-        }
-    # no weight-norm curves when the run stopped before its first recorded step (as before)
-    norms = dict(zip(norm_names, norm_table, strict=True)) if min(done, n) > 0 else {}
-    return RunRecord(metrics, t, e_pos, e_ori, p_des, p_act, stride_t, torque, norms, model_t, g_rel, M_rel)
+        if self.status == "ok" and (self.diverged_at < n).any():
+            metrics.status = "diverged"
+        self._robot_metrics(metrics)
+        if self.q_chunk is not None:
+            metrics.null_space_max_rad = self.null_dev
+        payload_at = float(getattr(self.plant, "payload_at", 0.0))
+        if getattr(self.plant, "payload_mass", 0.0) > 0 and 0 < payload_at < done * dt:
+            metrics.payload = _payload_metrics(ep[:done], dt, payload_at, self.trajectory.period)
+        if self.nn_controller is not None:
+            metrics.weight_norms = {k: float(v.max()) for k, v in self.nn_controller.networks.weight_norms().items()}
+        if self.model is not None and np.isfinite(self.g_rel).any():
+            metrics.model_error = {
+                "g_rel_mean": float(np.nanmean(self.g_rel)),
+                "g_rel_max": float(np.nanmax(self.g_rel)),
+                "M_rel_mean": float(np.nanmean(self.M_rel)),
+                "M_rel_max": float(np.nanmax(self.M_rel)),
+                "g_plus_tau_rel_mean": float(np.nanmean(self.gt_rel)),
+            }
+        return metrics
+
+    def _robot_metrics(self, metrics: RunMetrics) -> None:
+        """Divergence, saturation and torque steps per robot and their worst, with the saturation warning."""
+        done, diverged = self.done, self.diverged_at < self.n
+        metrics.diverged_robots = int(diverged.sum())
+        metrics.saturation_fraction = float(self.sat_rows.max() / max(done, 1))
+        metrics.max_torque_step = float(self.max_step.max())
+        metrics.per_robot_saturation_fraction = (self.sat_rows / max(done, 1)).tolist()
+        metrics.per_robot_max_torque_step = self.max_step.tolist()
+        metrics.per_robot_torque_step_ratio = self.step_ratio.tolist()
+        metrics.per_robot_diverged = diverged.tolist()
+        if done and metrics.saturation_fraction >= SATURATION_WARNING:
+            fractions = self.sat_rows / done
+            robots = f" (robots {np.flatnonzero(fractions >= SATURATION_WARNING)[:8].tolist()})" if self.B > 1 else ""
+            metrics.warnings.append(
+                f"the commanded torque saturated on {100 * metrics.saturation_fraction:.1f} % of the steps{robots}: "
+                "bang-bang torque between the limits rather than tracking (see the gains)"
+            )
+
+    def record(self, metrics: RunMetrics) -> RunRecord:
+        """The run's time series with ``metrics``."""
+        # no weight-norm curves when the run stopped before its first recorded step (as before)
+        norms = dict(zip(self.norm_names, self.norm_table, strict=True)) if min(self.done, self.n) > 0 else {}
+        return RunRecord(
+            metrics,
+            self.t,
+            self.e_pos,
+            self.e_ori,
+            self.p_des,
+            self.p_act,
+            self.stride_t,
+            self.torque,
+            norms,
+            self.model_t,
+            self.g_rel,
+            self.M_rel,
+        )
 
 
 def _summarise(e_pos: np.ndarray, e_ori: np.ndarray, first_period: int) -> RunMetrics:
@@ -440,14 +585,14 @@ def _summarise(e_pos: np.ndarray, e_ori: np.ndarray, first_period: int) -> RunMe
 class _quiet_nan:
     """Silence numpy's all-NaN-slice warnings (a robot that diverged at once has none)."""
 
-    def __enter__(self):
+    def __enter__(self) -> None:
         import warnings
 
         self._ctx = warnings.catch_warnings()
         self._ctx.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         self._ctx.__exit__(*exc)
 
 
@@ -498,7 +643,7 @@ class Experiment:
         seconds: float | None = None,
         logger: RunLogger | None = None,
         step_offset: int = 0,
-        progress=None,
+        progress: Progress | None = None,
         on_step: Callable[[int, torch.Tensor], None] | None = None,
     ) -> RunRecord:
         """One run from the start pose at rest (weights carried over from earlier runs)."""
@@ -524,7 +669,7 @@ class Experiment:
         start_pass: int = 0,
         logger: RunLogger | None = None,
         on_pass: Callable[[int, RunRecord], None] | None = None,
-        progress_factory=None,
+        progress_factory: Callable[[int, int], Progress | None] | None = None,
     ) -> list[RunRecord]:
         """Warm-up passes ``start_pass .. passes-1``; ``on_pass(index, record)`` after each (checkpoints).
 
@@ -560,7 +705,9 @@ def _log_pass(logger: RunLogger | None, prefix: str, index: int, m: RunMetrics) 
 
 
 def run_table1(
-    configs: dict[str, ExperimentConfig], progress_factory=None, report: Callable[[str], None] | None = log.info
+    configs: dict[str, ExperimentConfig],
+    progress_factory: Callable[[str, int, int], Progress | None] | None = None,
+    report: Callable[[str], None] | None = log.info,
 ) -> dict:
     """Warm up and measure every controller of ``configs`` (name -> config); Table 1 as a dict.
 
@@ -577,7 +724,7 @@ def run_table1(
         exp = Experiment(cfg)
         passes = 0 if cfg.controller.type == "lagrangian" else cfg.warmup.passes
 
-        def on_pass(i, rec, _name=name, _passes=passes):
+        def on_pass(i: int, rec: RunRecord, _name: str = name, _passes: int = passes) -> None:
             if report:
                 m = rec.metrics
                 report(
@@ -590,7 +737,7 @@ def run_table1(
         records = exp.warmup(
             passes,
             on_pass=on_pass,
-            progress_factory=(lambda i, n, _name=name: progress_factory(_name, i, n)) if progress_factory else None,
+            progress_factory=functools.partial(progress_factory, name) if progress_factory else None,
         )
         diverged = records and records[-1].metrics.status != "ok"
         measured = (

@@ -50,6 +50,7 @@ from scipy.signal import lfilter
 
 from torch_nnosc._checks import check_memory
 from torch_nnosc._io import ensure_file_target
+from torch_nnosc.control.controllers import TaskSpaceController, _NNController
 from torch_nnosc.control.networks import joint_features
 from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NonFiniteError, OutputError, ShapeError
 from torch_nnosc.workflow.checkpoint import load_controller, save_checkpoint
@@ -115,7 +116,7 @@ class FitReport(NamedTuple):
 class IdentifyResult:
     """What :func:`identify` did: the refitted controller, the fit, the logged runs' metrics."""
 
-    controller: torch.nn.Module
+    controller: TaskSpaceController
     config: ExperimentConfig
     fit: FitReport
     runs: dict[str, RunMetrics]
@@ -344,7 +345,9 @@ def refit_output_layers(
 
 
 # --- logged runs and the command -------------------------------------------------------------------
-def record_run(exp: Experiment, seconds: float, path: str = "", progress=None) -> tuple[RunMetrics, IdentificationLog]:
+def record_run(
+    exp: Experiment, seconds: float, path: str = "", progress: Callable[[int, int, float], None] | None = None
+) -> tuple[RunMetrics, IdentificationLog]:
     """One closed-loop run of ``exp`` recording what :func:`regression_rows` needs at every step."""
     ctrl, plant = exp.controller, exp.plant
     dt = plant.control_period
@@ -403,17 +406,68 @@ def identify(
         DivergenceError: a logged run diverged (nothing is written).
     """
     wall0 = time.perf_counter()
-    if out is not None:
-        out = ensure_file_target(out, "identified checkpoint")
-        if Path(out).resolve() == Path(checkpoint).resolve():
-            raise OutputError(f"{out}: the identified checkpoint must not replace its source {checkpoint}")
+    target = _identified_target(checkpoint, out)
+    controller, ckpt, cfg = _load_networks(checkpoint, paths, overrides)
+    experiments = _logged_experiments(controller, cfg)
+    spec = cfg.identify
+    if report:
+        report(
+            f"identify: {checkpoint}: {len(spec.paths)} logged runs of {spec.seconds:g} s with adaptation on "
+            f"({', '.join(spec.paths)}), then a least-squares refit of g_hat and tau_hat's output layers"
+        )
+    if on_ready is not None:
+        on_ready(cfg)
+    nets = controller.networks.nets  # the warm-up's M̂x and B̂x, which the refit keeps
+    kept = {f"{p}_{t}": nets[t].get_buffer(p).detach().clone() for t in ("M", "B") for p in ("W", "V")}
+    logs, runs = _logged_runs(controller, spec, experiments, progress_factory, report)
+    layers, fit = _refit(controller, cfg, logs, kept)
+    _bound_warnings(fit, cfg, layers, controller.batch_size)
+    _install(controller, layers)
+    if report:
+        report(
+            f"identify: refit of W_g, W_tau on {fit.rows} rows: residual (share of the target's RMS) "
+            f"{100 * float(fit.residual_rel_per_output[:, :3].max()):.0f} % on the force rows, "
+            f"{100 * float(fit.residual_rel_per_output[:, 3:].max()):.0f} % on the moment rows; "
+            f"condition number {float(fit.condition.max()):.3g} "
+            f"({float(fit.condition_ridge.max()):.3g} with the ridge)"
+        )
+    for w in fit.warnings:
+        log.warning("identify: WARNING: %s", w)
+    result = IdentifyResult(controller, cfg, fit, runs, None, time.perf_counter() - wall0)
+    if target is not None:
+        result.out = save_identified(target, result, ckpt)
+    return result
+
+
+def _identified_target(checkpoint: str | os.PathLike, out: str | os.PathLike | None) -> Path | None:
+    """``out`` checked writable and not the checkpoint itself (``None``: nothing is written)."""
+    if out is None:
+        return None
+    target = ensure_file_target(out, "identified checkpoint")
+    if Path(target).resolve() == Path(checkpoint).resolve():
+        raise OutputError(f"{target}: the identified checkpoint must not replace its source {checkpoint}")
+    return target
+
+
+def _load_networks(
+    checkpoint: str | os.PathLike, paths: list[str] | None, overrides: list[str] | None
+) -> tuple[_NNController, dict, ExperimentConfig]:
+    """The checkpoint's learning controller (adaptation on), the checkpoint and its config with
+    ``overrides`` and, if given, ``paths`` as ``identify.paths``."""
     controller, ckpt, cfg = load_controller(checkpoint, adapt=True, overrides=overrides)
     if cfg.controller.type == "lagrangian":
         raise CheckpointError(f"{checkpoint}: a lagrangian controller has no networks to identify")
+    assert isinstance(controller, _NNController)  # built from cfg: not lagrangian, so one with networks
     if paths is not None:
         data = config_to_dict(cfg)
         data["identify"]["paths"] = list(paths)
         cfg = config_from_dict(data, f"{checkpoint} with --paths")
+    return controller, ckpt, cfg
+
+
+def _logged_experiments(controller: _NNController, cfg: ExperimentConfig) -> list[Experiment]:
+    """One experiment per path of ``identify.paths``, each path validated (IK, limits, singularities),
+    after the memory of the logs is checked: everything before the first run."""
     spec = cfg.identify
     B, n, N2 = controller.batch_size, controller.n_dof, controller.networks.n_hidden
     steps = int(round(spec.seconds / cfg.plant.control_period)) * len(spec.paths)
@@ -427,17 +481,21 @@ def identify(
         run_cfg.trajectory.shape = shape
         run_cfg.warmup.seconds = spec.seconds
         experiments.append(Experiment(run_cfg, controller))
-    if report:
-        report(
-            f"identify: {checkpoint}: {len(spec.paths)} logged runs of {spec.seconds:g} s with adaptation on "
-            f"({', '.join(spec.paths)}), then a least-squares refit of g_hat and tau_hat's output layers"
-        )
-    if on_ready is not None:
-        on_ready(cfg)
-    nets = controller.networks.nets
+    return experiments
+
+
+def _logged_runs(
+    controller: _NNController,
+    spec: IdentifyConfig,
+    experiments: list[Experiment],
+    progress_factory: Callable[[str, int, int], Callable | None] | None,
+    report: Callable[[str], None] | None,
+) -> tuple[list[IdentificationLog], dict[str, RunMetrics]]:
+    """The logged run of each path, every one from the warm-up's weights (restored after the last);
+    a run that diverges is a :class:`DivergenceError`."""
     saved = {k: v.clone() for k, v in controller.state_dict().items()}
-    kept = {f"{p}_{t}": nets[t]._buffers[p].detach().clone() for t in ("M", "B") for p in ("W", "V")}
-    logs, runs = [], {}
+    logs: list[IdentificationLog] = []
+    runs: dict[str, RunMetrics] = {}
     for i, (shape, exp) in enumerate(zip(spec.paths, experiments, strict=True)):
         controller.load_state_dict(saved)  # every logged run starts from the warm-up's weights
         progress = progress_factory(shape, i, len(spec.paths)) if progress_factory else None
@@ -452,6 +510,19 @@ def identify(
             raise DivergenceError(f"the logged {shape} run diverged: {metrics.message} (nothing written)")
         logs.append(lg)
     controller.load_state_dict(saved)
+    return logs, runs
+
+
+_Layers = dict[str, tuple[torch.Tensor, torch.Tensor]]  # network ("g", "tau") -> (W, V)
+
+
+def _refit(
+    controller: _NNController, cfg: ExperimentConfig, logs: list[IdentificationLog], kept: dict[str, torch.Tensor]
+) -> tuple[_Layers, FitReport]:
+    """New hidden layers for ĝx and τ̂x and their output layers fitted to the logs, with the warm-up's
+    M̂x and B̂x ``kept``: ``({"g": (W_g, V_g), "tau": (W_τ, V_τ)}, report)``."""
+    spec = cfg.identify
+    B, n, N2 = controller.batch_size, controller.n_dof, controller.networks.n_hidden
     V_g, V_tau = identification_features(n, N2, B, spec, torch.float64)
     terms = controller.networks
     Phi_g, Phi_tau, Y, Phi_tau0 = regression_rows(
@@ -467,8 +538,13 @@ def identify(
     W_g, W_tau, fit = refit_output_layers(
         Phi_g, Phi_tau, Y, Phi_tau0, ridge=spec.ridge, constraint_weight=spec.constraint_weight
     )
+    return {"g": (W_g, V_g), "tau": (W_tau, V_tau)}, fit
+
+
+def _bound_warnings(fit: FitReport, cfg: ExperimentConfig, layers: _Layers, B: int) -> None:
+    """A warning in ``fit`` for each refitted layer whose norm exceeds its bound of eq. (61)."""
     gains = cfg.network_spec().gains
-    for t, W, V in (("g", W_g, V_g), ("tau", W_tau, V_tau)):
+    for t, (W, V) in layers.items():
         for name, X, bound in (("W", W, gains[t].W_bound), ("V", V, gains[t].V_bound)):
             limit = torch.as_tensor(bound, dtype=torch.float64).expand(B)
             over = torch.nonzero(X.flatten(1).norm(dim=1) > limit).flatten().tolist()
@@ -478,26 +554,16 @@ def identify(
                     f"{over[:8]}: adapting from these weights, eq. (61) stops (or, with bound_mode projection, "
                     f"rescales) {name}_{t} at once (raise the bound, or identify.ridge)"
                 )
+
+
+def _install(controller: _NNController, layers: _Layers) -> None:
+    """The refitted layers into the controller's ĝx and τ̂x networks; the controller reset."""
     with torch.no_grad():
-        for t, V, W in (("g", V_g, W_g), ("tau", V_tau, W_tau)):
-            net = nets[t]
+        for t, (W, V) in layers.items():
+            net = controller.networks.net(t)
             net.V.copy_(V.to(net.V))
             net.W.copy_(W.to(net.W))
     controller.reset()
-    if report:
-        report(
-            f"identify: refit of W_g, W_tau on {fit.rows} rows: residual (share of the target's RMS) "
-            f"{100 * float(fit.residual_rel_per_output[:, :3].max()):.0f} % on the force rows, "
-            f"{100 * float(fit.residual_rel_per_output[:, 3:].max()):.0f} % on the moment rows; "
-            f"condition number {float(fit.condition.max()):.3g} "
-            f"({float(fit.condition_ridge.max()):.3g} with the ridge)"
-        )
-    for w in fit.warnings:
-        log.warning("identify: WARNING: %s", w)
-    result = IdentifyResult(controller, cfg, fit, runs, None, time.perf_counter() - wall0)
-    if out is not None:
-        result.out = save_identified(out, result, ckpt)
-    return result
 
 
 def save_identified(out: str | os.PathLike, result: IdentifyResult, source_ckpt: dict) -> Path:

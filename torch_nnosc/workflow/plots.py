@@ -10,11 +10,16 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from torch_nnosc._io import atomic_write
 from torch_nnosc.workflow.experiment import RunRecord
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["save_run_figures"]
 
@@ -23,7 +28,7 @@ _TERM_LABELS = {"M": r"$\hat M_x$", "B": r"$\hat B_x$", "g": r"$\hat g_x$", "tau
 _TERM_STYLES = {"M": "-", "B": "-", "g": "--", "tau": ":"}
 
 
-def _pyplot():
+def _pyplot() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -97,7 +102,7 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
     return paths
 
 
-def _save(fig, path: Path, plt) -> Path:
+def _save(fig: Figure, path: Path, plt: ModuleType) -> Path:
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))
     plt.close(fig)

@@ -45,9 +45,8 @@ from typing import Any, Literal
 import yaml
 
 from torch_nnosc._io import atomic_write, atomic_write_json, atomic_write_text, ensure_dir, ensure_file_target
-from torch_nnosc.control.specs import stability_products
 from torch_nnosc.errors import ConfigError, NNOSCError, TuneError
-from torch_nnosc.workflow.config import PerRobot, config_to_dict
+from torch_nnosc.workflow.config import ExperimentConfig, PerRobot, config_stability_products, config_to_dict
 from torch_nnosc.workflow.experiment import Experiment
 
 __all__ = [
@@ -241,13 +240,19 @@ def _value(base, params: list[SearchParam], values: dict[str, float]):
     return vec
 
 
-def with_gains(cfg, space: Sequence[SearchParam], values: dict[str, float] | Sequence[dict[str, float]]):
+def with_gains(
+    cfg: ExperimentConfig,
+    space: Sequence[SearchParam],
+    values: dict[str, float] | list[dict[str, float]] | tuple[dict[str, float], ...],
+) -> ExperimentConfig:
     """A copy of ``cfg`` with the searched gains set: one candidate (a dict: plain values, the
     batch size kept) or B candidates (a list: ``{per_robot: [...]}`` and ``run.batch_size = B``).
     Not validated (see :func:`candidate_problem`)."""
     out = copy.deepcopy(cfg)
-    batch = isinstance(values, (list, tuple))
-    rows = list(values) if batch else [values]
+    if isinstance(values, (list, tuple)):
+        batch, rows = True, list(values)
+    else:
+        batch, rows = False, [values]
     for key, params in _keys(space).items():
         base = _base(cfg, key)
         per_robot = [_value(base, params, row) for row in rows]
@@ -258,7 +263,7 @@ def with_gains(cfg, space: Sequence[SearchParam], values: dict[str, float] | Seq
     return out
 
 
-def candidate_problem(cfg, space: Sequence[SearchParam], values: dict[str, float]) -> str | None:
+def candidate_problem(cfg: ExperimentConfig, space: Sequence[SearchParam], values: dict[str, float]) -> str | None:
     """Why one candidate must not be simulated (forward-Euler products at or above 1, or any other
     check the config does on load), or ``None`` when it may be."""
     cand = with_gains(cfg, space, values)
@@ -269,16 +274,6 @@ def candidate_problem(cfg, space: Sequence[SearchParam], values: dict[str, float
     except ConfigError as exc:  # StabilityError is one
         return str(exc).removeprefix("candidate: ")
     return None
-
-
-def _products(cfg) -> dict[str, float]:
-    c = cfg.controller
-    return stability_products(
-        cfg.plant.control_period,
-        cfg.network_spec() if c.type != "lagrangian" else None,
-        cfg.observer_gains() if c.type == "nn_observer" else None,
-        cfg.run.batch_size,
-    )
 
 
 # --- evaluation -------------------------------------------------------------------------------
@@ -318,7 +313,7 @@ class Objective:
         )
 
 
-def evaluate_batch(cfg, progress: Callable[[str, int, int], None] | None = None) -> list[RobotResult]:
+def evaluate_batch(cfg: ExperimentConfig, progress: Callable[[str, int, int], None] | None = None) -> list[RobotResult]:
     """Warm up and measure ``cfg`` (``run.batch_size`` robots, each its own gains) as one batch:
     ``warmup.passes`` passes (none for the Lagrangian baseline, as in Table 1), then the measured
     run, each ``warmup.seconds`` from the start pose.
@@ -340,6 +335,7 @@ def evaluate_batch(cfg, progress: Callable[[str, int, int], None] | None = None)
                 failed[b] = f"diverged in {phase}: {metrics.message}"
         if all(failed):
             break
+    assert metrics is not None  # the loop ran at least once (the measured run)
     out = []
     for b in range(B):
         if failed[b]:
@@ -402,11 +398,11 @@ def open_storage(url: str | None, out: Path):
                     ensure_file_target(Path(path), "study database")
                 kwargs = {"connect_args": {"timeout": 60}}  # two processes on one file: wait for the lock
             return _rdb_storage(optuna, url, kwargs), url
-        path = Path(url)
-        ensure_file_target(path, "study journal")
+        journal = Path(url)
+        ensure_file_target(journal, "study journal")
         from optuna.storages.journal import JournalFileBackend
 
-        return optuna.storages.JournalStorage(JournalFileBackend(str(path))), f"journal file {path}"
+        return optuna.storages.JournalStorage(JournalFileBackend(str(journal))), f"journal file {journal}"
     except NNOSCError as exc:
         raise TuneError(f"--storage {url}: {exc}") from None
     except Exception as exc:  # SQLAlchemy / Optuna: an unknown dialect, a bad URL, a locked or corrupt file
@@ -483,7 +479,7 @@ def _start_values(cfg, space) -> dict[str, float]:
 
 
 def tune(
-    cfg,
+    cfg: ExperimentConfig,
     settings: TuneSettings,
     out: str | Path,
     storage: str | None = None,
@@ -500,21 +496,88 @@ def tune(
     ``evaluate(batch_config, progress)`` defaults to :func:`evaluate_batch`.
     """
     optuna = _optuna()
-    from optuna.trial import TrialState
-
     wall0 = time.perf_counter()
     evaluate = evaluate or evaluate_batch
+    space, ev_cfg, out = _prepare(cfg, settings, out)
+    store, where = open_storage(storage, out)
+    study_name = study_name or cfg.name
+    study, existing = _open_study(optuna, store, where, study_name, cfg, ev_cfg, space, settings)
+    if report:
+        report(
+            f"tuning {cfg.controller.type} on {cfg.robot.model}: {settings.trials} trials in batches of "
+            f"{settings.batch}, {ev_cfg.warmup.passes} warm-up passes + 1 measured run of {ev_cfg.warmup.seconds:g} s "
+            f"each; {len(space)} parameters; study {study_name!r} in {where} ({existing} trials so far) -> {out}"
+        )
+    view = _SearchProgress(study, settings.trials, progress, report)
+    counts = _Counts()
+    files: list[Path] = []
+    try:
+        while counts.added < settings.trials:
+            size = min(settings.batch, settings.trials - counts.added)
+            _run_batch(study, ev_cfg, space, settings, size, evaluate, view.phase, counts)
+            files = write_outputs(study, cfg, space, out)
+            view.batch_done(size, f"{counts.added}/{settings.trials} trials ({counts})")
+    finally:
+        view.close()
+    best = _best(study)
+    return TuneResult(
+        study_name,
+        where,
+        out,
+        counts.added,
+        counts.completed,
+        counts.failed,
+        counts.rejected,
+        best.number if best else None,
+        best.value if best else None,
+        dict(best.params) if best else {},
+        time.perf_counter() - wall0,
+        files,
+    )
+
+
+@dataclass
+class _Counts:
+    """The trials of this call: simulated (``added``: ``completed`` + ``failed``) and ``rejected``."""
+
+    added: int = 0
+    completed: int = 0
+    failed: int = 0
+    rejected: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.completed} ok, {self.failed} failed, {self.rejected} rejected"
+
+
+def _prepare(
+    cfg: ExperimentConfig, settings: TuneSettings, out: str | Path
+) -> tuple[tuple[SearchParam, ...], ExperimentConfig, Path]:
+    """Everything checked before the study is opened: the settings, the search space against the base
+    config, the evaluation config and the output files; ``(space, evaluation config, out)``."""
     if settings.trials < 1 or settings.batch < 1:
         raise TuneError(f"--trials and --batch must be >= 1, got {settings.trials} and {settings.batch}")
     space = search_space(cfg.controller.type, settings.params, settings.ranges)
     for p in space:
         _base(cfg, p.key)
     ev_cfg = _evaluation_config(cfg, settings)
-    out = ensure_dir(Path(out))
+    out_dir = ensure_dir(Path(out))
     for name in OUTPUT_FILES:
-        ensure_file_target(out / name)
-    store, where = open_storage(storage, out)
-    study_name = study_name or cfg.name
+        ensure_file_target(out_dir / name)
+    return space, ev_cfg, out_dir
+
+
+def _open_study(
+    optuna,
+    store,
+    where: str,
+    study_name: str,
+    cfg: ExperimentConfig,
+    ev_cfg: ExperimentConfig,
+    space: tuple[SearchParam, ...],
+    settings: TuneSettings,
+):
+    """Create or load the study, check that its trials are comparable with this search's, and set its
+    sampler (a new study starts with the base config's gains); ``(study, trials it held)``."""
     try:
         study = optuna.create_study(storage=store, study_name=study_name, direction="minimize", load_if_exists=True)
     except Exception as exc:
@@ -538,134 +601,155 @@ def tune(
     )
     if existing == 0:
         study.enqueue_trial(_start_values(cfg, space), user_attrs={"start": True}, skip_if_exists=True)
-    if report:
-        report(
-            f"tuning {cfg.controller.type} on {cfg.robot.model}: {settings.trials} trials in batches of "
-            f"{settings.batch}, {ev_cfg.warmup.passes} warm-up passes + 1 measured run of {ev_cfg.warmup.seconds:g} s "
-            f"each; {len(space)} parameters; study {study_name!r} in {where} ({existing} trials so far) -> {out}"
-        )
+    return study, existing
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        bar = tqdm(total=settings.trials, desc="tune", unit="trial", dynamic_ncols=True, file=sys.stderr)
+def _run_batch(
+    study,
+    ev_cfg: ExperimentConfig,
+    space: tuple[SearchParam, ...],
+    settings: TuneSettings,
+    size: int,
+    evaluate: Callable,
+    phase: Callable[[str, int, int], None],
+    counts: _Counts,
+) -> None:
+    """Ask ``size`` admissible candidates, simulate them as one batch and tell Optuna each robot's result.
+    On any error (Ctrl-C included) the batch's trials are told failed and the error goes on."""
+    from optuna.trial import TrialState
 
-    def best_text() -> str:
+    pending: list = []  # (trial, values) of the batch, until told
+    try:
+        _ask_candidates(study, ev_cfg, space, settings, size, pending, counts)
+        batch_cfg = with_gains(ev_cfg, space, [v for _, v in pending]).validate("tune batch config")
+        products = config_stability_products(batch_cfg)
+        t0 = time.perf_counter()
+        results = evaluate(batch_cfg, phase)
+        seconds = time.perf_counter() - t0
+        if len(results) != len(pending):
+            raise TuneError(f"the evaluation returned {len(results)} results for {len(pending)} candidates")
+        _tell_results(study, pending, results, seconds, settings.objective, counts)
+        pending = []
+        counts.added += size
+        log.debug("batch of %d in %.1f s, worst-robot products %s", size, seconds, products)
+    except BaseException as exc:
+        for trial, _ in pending:  # the running batch is lost, and told so (the others are kept)
+            try:
+                trial.set_user_attr("failure", "interrupted" if isinstance(exc, KeyboardInterrupt) else "error")
+                study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+            except Exception:  # noqa: S110 - the storage itself may be what failed
+                pass
+        raise
+
+
+def _ask_candidates(
+    study,
+    ev_cfg: ExperimentConfig,
+    space: tuple[SearchParam, ...],
+    settings: TuneSettings,
+    size: int,
+    pending: list,
+    counts: _Counts,
+) -> None:
+    """Append ``size`` candidates to ``pending``; one the config refuses (the stability products, or any
+    other check) is told *pruned* and asked again, up to ``settings.max_rejections`` per slot in a row."""
+    from optuna.trial import TrialState
+
+    misses = 0
+    while len(pending) < size:
+        trial = study.ask()
+        values = {p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in space}
+        problem = candidate_problem(ev_cfg, space, values)
+        if problem is None:
+            pending.append((trial, values))
+            continue
+        trial.set_user_attr("rejected", problem[:500])
+        study.tell(trial, state=TrialState.PRUNED)
+        counts.rejected += 1
+        misses += 1
+        if misses >= settings.max_rejections * size:
+            raise TuneError(
+                f"{misses} candidates in a row violate the stability products or the config "
+                f"checks (last: {problem[:200]}): narrow the search ranges"
+            )
+
+
+def _tell_results(
+    study, pending: list, results: list[RobotResult], seconds: float, objective: Objective, counts: _Counts
+) -> None:
+    """Each candidate's robot result as its trial's attributes and score (a diverged robot: failed)."""
+    from optuna.trial import TrialState
+
+    batch_id = pending[0][0].number  # a batch is named by its first trial
+    for b, ((trial, _), r) in enumerate(zip(pending, results, strict=True)):
+        attrs = {
+            "batch": batch_id,
+            "robot": b,
+            "batch_size": len(pending),
+            "batch_wall_s": round(seconds, 2),
+            "diverged": r.diverged,
+        }
+        if r.diverged:
+            attrs["failure"] = r.message[:500]
+        else:
+            attrs.update(
+                max_pos_mm=r.max_pos_mm,
+                max_torque_step=r.max_torque_step,
+                torque_step_ratio=r.torque_step_ratio,
+                saturation_fraction=r.saturation_fraction,
+            )
+        for k, v in attrs.items():
+            trial.set_user_attr(k, v)
+        score = objective.score(r) if not r.diverged else math.nan
+        if r.diverged or not math.isfinite(score):
+            study.tell(trial, state=TrialState.FAIL)
+            counts.failed += 1
+        else:
+            study.tell(trial, score)
+            counts.completed += 1
+
+
+class _SearchProgress:
+    """What a search shows: a tqdm bar of the trials (``enabled``) with the running phase and the best
+    score, or, without it, one line per batch through ``report``."""
+
+    def __init__(self, study, total: int, enabled: bool, report: Callable[[str], None] | None):
+        self.study, self.report = study, report
+        self.bar = None
+        self.last_update = 0.0
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="tune", unit="trial", dynamic_ncols=True, file=sys.stderr)
+
+    def best_text(self) -> str:
         try:
-            b = study.best_trial
+            b = self.study.best_trial
         except ValueError:
             return "best -"
         return f"best {b.value:.3f} mm (#{b.number})"
 
-    last_update = [0.0]
-
-    def phase(text: str, done: int, total: int) -> None:
+    def phase(self, text: str, done: int, total: int) -> None:
         now = time.perf_counter()
-        if bar is not None and (done == total or now - last_update[0] > 0.5):
-            last_update[0] = now
-            bar.set_postfix_str(f"{text} {100 * done / max(total, 1):3.0f}% | {best_text()}", refresh=True)
+        if self.bar is not None and (done == total or now - self.last_update > 0.5):
+            self.last_update = now
+            self.bar.set_postfix_str(f"{text} {100 * done / max(total, 1):3.0f}% | {self.best_text()}", refresh=True)
 
-    def say(line: str) -> None:
-        if bar is not None:
-            bar.write(line, file=sys.stderr)
-        elif report:
-            report(line)
+    def batch_done(self, size: int, line: str) -> None:
+        if self.bar is not None:
+            self.bar.update(size)
+            self.bar.set_postfix_str(self.best_text(), refresh=True)
+        self.say(f"{line}: {self.best_text()}")
 
-    added = completed = failed = rejected = 0
-    files: list[Path] = []
-    objective = settings.objective
-    try:
-        while added < settings.trials:
-            size = min(settings.batch, settings.trials - added)
-            pending: list = []
-            try:
-                misses = 0
-                while len(pending) < size:
-                    trial = study.ask()
-                    values = {p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in space}
-                    problem = candidate_problem(ev_cfg, space, values)
-                    if problem is not None:
-                        trial.set_user_attr("rejected", problem[:500])
-                        study.tell(trial, state=TrialState.PRUNED)
-                        rejected += 1
-                        misses += 1
-                        if misses >= settings.max_rejections * size:
-                            raise TuneError(
-                                f"{misses} candidates in a row violate the stability products or the config "
-                                f"checks (last: {problem[:200]}): narrow the search ranges"
-                            )
-                        continue
-                    pending.append((trial, values))
-                batch_cfg = with_gains(ev_cfg, space, [v for _, v in pending]).validate("tune batch config")
-                products = _products(batch_cfg)
-                t0 = time.perf_counter()
-                results = evaluate(batch_cfg, phase)
-                seconds = time.perf_counter() - t0
-                if len(results) != len(pending):
-                    raise TuneError(f"the evaluation returned {len(results)} results for {len(pending)} candidates")
-                batch_id = pending[0][0].number  # a batch is named by its first trial
-                for b, ((trial, _), r) in enumerate(zip(pending, results, strict=True)):
-                    attrs = {
-                        "batch": batch_id,
-                        "robot": b,
-                        "batch_size": len(pending),
-                        "batch_wall_s": round(seconds, 2),
-                        "diverged": r.diverged,
-                    }
-                    if r.diverged:
-                        attrs["failure"] = r.message[:500]
-                    else:
-                        attrs.update(
-                            max_pos_mm=r.max_pos_mm,
-                            max_torque_step=r.max_torque_step,
-                            torque_step_ratio=r.torque_step_ratio,
-                            saturation_fraction=r.saturation_fraction,
-                        )
-                    for k, v in attrs.items():
-                        trial.set_user_attr(k, v)
-                    score = objective.score(r) if not r.diverged else math.nan
-                    if r.diverged or not math.isfinite(score):
-                        study.tell(trial, state=TrialState.FAIL)
-                        failed += 1
-                    else:
-                        study.tell(trial, score)
-                        completed += 1
-                pending = []
-                added += size
-                log.debug("batch of %d in %.1f s, worst-robot products %s", size, seconds, products)
-            except BaseException as exc:
-                for trial, _ in pending:  # the running batch is lost, and told so (the others are kept)
-                    try:
-                        trial.set_user_attr("failure", "interrupted" if isinstance(exc, KeyboardInterrupt) else "error")
-                        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
-                    except Exception:  # noqa: S110 - the storage itself may be what failed
-                        pass
-                raise
-            files = write_outputs(study, cfg, space, out)
-            if bar is not None:
-                bar.update(size)
-                bar.set_postfix_str(best_text(), refresh=True)
-            counts = f"{completed} ok, {failed} failed, {rejected} rejected"
-            say(f"{added}/{settings.trials} trials ({counts}): {best_text()}")
-    finally:
-        if bar is not None:
-            bar.close()
-    best = _best(study)
-    return TuneResult(
-        study_name,
-        where,
-        out,
-        added,
-        completed,
-        failed,
-        rejected,
-        best.number if best else None,
-        best.value if best else None,
-        dict(best.params) if best else {},
-        time.perf_counter() - wall0,
-        files,
-    )
+    def say(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stderr)
+        elif self.report:
+            self.report(line)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _best(study):
@@ -688,7 +772,7 @@ def _flow_numbers(dumper, data):
 _Dumper.add_representer(list, _flow_numbers)
 
 
-def best_config(cfg, space: Sequence[SearchParam], params: dict[str, float]):
+def best_config(cfg: ExperimentConfig, space: Sequence[SearchParam], params: dict[str, float]) -> ExperimentConfig:
     """The base config with one trial's gains: a complete, validated single-robot config."""
     best = with_gains(cfg, space, params)
     best.run.batch_size = 1

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from conftest import REPO
 
 from torch_nnosc.control.specs import stability_products
 from torch_nnosc.errors import ConfigError, StabilityError
@@ -26,7 +27,7 @@ from torch_nnosc.workflow.config import (
     resolve_gain,
 )
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = REPO / "configs"
 CLASSES = {
     "nn_observer": ObserverControllerConfig,
     "nn_filtered": FilteredControllerConfig,

@@ -58,7 +58,7 @@ def test_round_trip_gives_identical_weights_and_torques(tmp_path, trained):
     cfg, exp, records = trained
     path = save_checkpoint(tmp_path / "last.pt", exp.controller, cfg, 0, 1, [records[0].metrics.to_dict()])
     raw = torch.load(path, weights_only=True)
-    assert raw["format"] == "torch_nnosc.workflow.checkpoint" and raw["controller_type"] == "nn_observer"
+    assert raw["format"] == "torch_nnosc.checkpoint" and raw["controller_type"] == "nn_observer"
     assert raw["robot"] == "puma560" and raw["batch_size"] == 1 and raw["package_version"]
     loaded, ckpt, loaded_cfg = load_controller(path, compile=False)
     assert isinstance(loaded, NNObserverController) and loaded_cfg == cfg
@@ -185,7 +185,7 @@ class _Payload:
 
 
 def test_nothing_executes_from_a_checkpoint(tmp_path, capsys):
-    torch.save({"format": "torch_nnosc.workflow.checkpoint", "evil": _Payload()}, tmp_path / "evil.pt")
+    torch.save({"format": "torch_nnosc.checkpoint", "evil": _Payload()}, tmp_path / "evil.pt")
     with pytest.raises(CheckpointError, match="truncated or corrupt"):
         load_checkpoint(tmp_path / "evil.pt")
     assert "code ran" not in capsys.readouterr().out

@@ -255,6 +255,7 @@ def warm(tmp_path_factory):
     return out / "last.pt"
 
 
+@pytest.mark.slow
 def test_identify_writes_a_safe_checkpoint_that_keeps_M_and_B(warm, tmp_path):
     out = tmp_path / "identified.pt"
     result = ident.identify(warm, out, overrides=["identify.decimate=1"], report=None)
@@ -276,6 +277,7 @@ def test_identify_writes_a_safe_checkpoint_that_keeps_M_and_B(warm, tmp_path):
     assert torch.equal(controller.networks.nets["g"].W, ckpt["state_dict"]["networks.nets.g.W"])
 
 
+@pytest.mark.slow
 def test_identify_paths_and_refusals(warm, tmp_path):
     result = ident.identify(warm, None, paths=["sweep"], report=None)
     assert list(result.runs) == ["sweep"] and result.out is None
@@ -296,6 +298,7 @@ def test_identify_paths_and_refusals(warm, tmp_path):
         ident.identify(lagrangian / "last.pt", None, report=None)
 
 
+@pytest.mark.slow
 def test_identify_is_deterministic(warm):
     a = ident.identify(warm, None, paths=["circle"], report=None)
     b = ident.identify(warm, None, paths=["circle"], report=None)
@@ -304,6 +307,7 @@ def test_identify_is_deterministic(warm):
     assert copy.deepcopy(a.fit.to_dict()) == b.fit.to_dict()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [["--robot", "panda"], ["--config", "nn_filtered"]], ids=["panda", "nn_filtered"])
 def test_identify_on_a_redundant_arm_and_on_the_filtered_controller(args, tmp_path):
     """7 joints (J⁺ᵀτ as the target, seven sign nodes) and the filtered controller (B̂x sees x̂̇)."""

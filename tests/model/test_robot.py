@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from conftest import ROBOTS, uniform_poses
+from conftest import DATA, REPO, ROBOTS, uniform_poses
 
 from torch_nnosc.errors import ModelFileError
 from torch_nnosc.model.dynamics import RigidBodyDynamics
@@ -23,7 +23,7 @@ from torch_nnosc.model.robot import (
     robot_path,
 )
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "reference" / "puma560_reference.json"
+SHARED = REPO.parent / "shared" / "reference" / "puma560_reference.json"  # beside the checkout
 N_DOF = {"puma560": 6, "ur5e": 6, "panda": 7}
 
 
@@ -139,7 +139,7 @@ def test_description_arrays_are_read_only():
 def test_reference_copy_matches_shared_original():
     if not SHARED.is_file():
         pytest.skip("shared/reference is not beside this checkout")
-    assert (Path(__file__).parent / "data" / "puma560_reference.json").read_bytes() == SHARED.read_bytes()
+    assert (DATA / "puma560_reference.json").read_bytes() == SHARED.read_bytes()
 
 
 def test_puma_description_matches_toolbox_parameters(toolbox):

@@ -15,12 +15,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import CliResult, run_nnosc
+from conftest import REPO, CliResult, run_nnosc
 
 from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller
 
 FAST = ["--quiet", "--set", "controller.compile=false", "--set", "warmup.seconds=0.2"]
-REPO = Path(__file__).resolve().parents[1]
 
 
 def nnosc(*args, check=True) -> CliResult:
@@ -97,6 +96,7 @@ def test_train_writes_checkpoints_metrics_and_tensorboard(trained):
     assert "hparam/max_pos_mm" in tags  # the run's hyper-parameters with its result
 
 
+@pytest.mark.slow
 def test_eval_writes_metrics_and_figures(trained, tmp_path):
     out, _ = trained
     result = nnosc(
@@ -129,6 +129,7 @@ def test_eval_writes_metrics_and_figures(trained, tmp_path):
     assert "weights/W_M" in eval_tags and "hparam/max_pos_mm" in eval_tags
 
 
+@pytest.mark.slow
 def test_eval_without_adaptation_keeps_the_weights_and_reports_the_adaptive_run_beside(trained, tmp_path):
     out, _ = trained
     result = nnosc(
@@ -154,6 +155,7 @@ def test_eval_without_adaptation_keeps_the_weights_and_reports_the_adaptive_run_
     assert "frozen / adaptive max |e_pos|" in result.stderr
 
 
+@pytest.mark.slow
 def test_identify_writes_a_checkpoint_that_eval_reports(trained, tmp_path):
     out, _ = trained
     target = tmp_path / "ident.pt"
@@ -202,6 +204,7 @@ def test_identify_exits_1_when_a_logged_run_diverges_and_writes_nothing(trained,
     assert not (tmp_path / "x.pt").exists()
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_saved_pass(tmp_path):
     out = tmp_path / "r"
     nnosc("train", "--out", out, *FAST, "--set", "warmup.passes=1")
@@ -213,6 +216,7 @@ def test_resume_continues_from_the_saved_pass(tmp_path):
     assert load_checkpoint(out / "last.pt")["pass_index"] == 1
 
 
+@pytest.mark.slow
 def test_train_on_another_robot(tmp_path):
     """--robot ur5e trains on the UR5e preset; a resume with another --robot is refused."""
     out = tmp_path / "ur5e"
@@ -310,6 +314,7 @@ def test_an_unwritable_json_fails_before_eval_and_compare(trained, tmp_path):
 
 
 # --- compare ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_compare_prints_table1_and_writes_json(tmp_path):
     result = nnosc(
         "compare",
@@ -337,6 +342,7 @@ def test_compare_prints_table1_and_writes_json(tmp_path):
     assert data["command"].startswith("nnosc compare")
 
 
+@pytest.mark.slow
 def test_compare_with_a_config_file_runs_it_in_place_of_its_preset(tmp_path):
     """--config FILE (e.g. nnosc tune's best.yaml) replaces its type's preset; alone it runs only that
     controller, with --all the other presets too; two files of one type are refused (exit 2)."""
@@ -366,6 +372,7 @@ def test_compare_with_a_config_file_runs_it_in_place_of_its_preset(tmp_path):
     assert bad.returncode == 2 and "a second nn_observer config" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_compare_with_a_payload_picked_up_during_the_run(tmp_path):
     """--payload 3 --payload-at 0.3 reaches the plant of every run and adds the recovery columns."""
     result = nnosc(
@@ -395,6 +402,7 @@ def test_compare_with_a_payload_picked_up_during_the_run(tmp_path):
     assert data["controllers"]["nn_observer"]["payload"]["recovery_s"] is not None
 
 
+@pytest.mark.slow
 def test_compare_on_another_robot_has_no_paper_reference(tmp_path):
     result = nnosc(
         "compare",
@@ -414,6 +422,7 @@ def test_compare_on_another_robot_has_no_paper_reference(tmp_path):
 
 
 # --- exit status 1: a diverged pass ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_diverged_pass_exits_1_and_keeps_the_last_good_checkpoint(tmp_path):
     out = tmp_path / "d"
     nnosc(
@@ -463,21 +472,24 @@ def test_eval_overrides_reach_the_controller(trained):
     )
 
 
+@pytest.mark.slow
 def test_readme_library_example_runs(trained):
     """The README's library example, verbatim but for the checkpoint path, a shorter loop and compile=False."""
     readme = (REPO / "README.md").read_text()
-    section = readme.split("## Using the library", 1)[1]
+    section = readme.split("## From Python", 1)[1]
     code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     out, _ = trained
     assert '"runs/nn_observer/last.pt"' in code and "range(5000)" in code
     code = code.replace('"runs/nn_observer/last.pt"', repr(str(out / "last.pt"))).replace("range(5000)", "range(200)")
-    code = code.replace("nn.load_controller(", "nn.load_controller(compile=False, path=")
+    code = code.replace("tn.load_controller(", "tn.load_controller(compile=False, path=")
+    assert "compile=False, path=" in code
     scope = {}
     exec(compile(code, "README.md", "exec"), scope)
     assert scope["q"].shape == (1, 6) and torch.isfinite(scope["tau"]).all()
 
 
 # --- real processes -------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_python_m_torch_nnosc_help_and_the_console_script():
     proc = _subprocess("--help")
     assert proc.returncode == 0 and "usage: nnosc" in proc.stdout
@@ -489,6 +501,7 @@ def test_python_m_torch_nnosc_help_and_the_console_script():
         assert proc.returncode == 0 and "--payload-at" in proc.stdout
 
 
+@pytest.mark.slow
 def test_default_output_folder_is_runs_name(tmp_path):
     proc = _subprocess("train", *FAST, "--set", "warmup.passes=1", "--set", "logging.tensorboard=false", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -527,6 +540,7 @@ def _wait_for(path: Path, proc, timeout=120.0):
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_sigkill_during_training_leaves_a_loadable_checkpoint_and_a_resumable_folder(tmp_path):
     out = tmp_path / "k"
     proc = _start_training(out, passes=200)
@@ -543,6 +557,7 @@ def test_sigkill_during_training_leaves_a_loadable_checkpoint_and_a_resumable_fo
     assert load_checkpoint(out / "last.pt")["pass_index"] == done
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_with_the_last_good_checkpoint(tmp_path):
     out = tmp_path / "c"
     proc = _start_training(out, passes=200)

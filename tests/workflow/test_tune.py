@@ -127,6 +127,7 @@ def test_with_gains_sets_each_robot_and_the_halves_of_vector_gains(base):
 
 
 # --- constraints and batches ------------------------------------------------------------------
+@pytest.mark.slow
 def test_candidates_that_violate_the_stability_products_are_never_simulated(base, tmp_path):
     """dt·F·κ of ĝx reaches 1 in a third of this box: those trials are pruned with the reason and
     their gains appear in no simulated batch; every simulated robot is below 1."""
@@ -149,6 +150,7 @@ def test_candidates_that_violate_the_stability_products_are_never_simulated(base
         assert (t.params["F_g"], t.params["kappa_g"]) not in simulated
 
 
+@pytest.mark.slow
 def test_a_batch_of_b_trials_is_one_config_and_each_trial_gets_its_own_robot(base, tmp_path):
     rec = Recorder(diverge={2})
     settings = TuneSettings(trials=7, batch=3, params=["lambda_1_trans", "lambda_2"])
@@ -175,6 +177,7 @@ def test_a_batch_of_b_trials_is_one_config_and_each_trial_gets_its_own_robot(bas
     assert trials[0].user_attrs.get("start") and trials[0].params["lambda_2"] == 60.0  # the base config first
 
 
+@pytest.mark.slow
 def test_a_real_batch_gives_each_robot_what_it_gets_alone(base):
     """Two candidates simulated as one batch of two robots score as each does alone."""
     space = search_space("nn_observer", ["lambda_2", "F_g"])
@@ -201,6 +204,7 @@ def test_a_candidate_that_tracks_well_but_chatters_loses():
 
 
 # --- outputs, resume --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_best_yaml_reproduces_the_best_trial_and_the_outputs_are_written(base, tmp_path):
     space = ["lambda_1_trans", "lambda_1_rot", "lambda_2", "kappa_M", "F_tau"]
     result = tune(base, TuneSettings(trials=4, batch=2, params=space), tmp_path, evaluate=Recorder(), report=None)
@@ -229,6 +233,7 @@ def test_importances_wait_for_two_completed_trials(base, tmp_path):
     assert (tmp_path / "history.png").exists() and not (tmp_path / "importances.png").exists()
 
 
+@pytest.mark.slow
 def test_rerunning_resumes_the_study_and_adds_trials(base, tmp_path):
     settings = TuneSettings(trials=3, batch=2, params=["lambda_2", "l_D"])
     tune(base, settings, tmp_path, evaluate=Recorder(), report=None)
@@ -259,6 +264,7 @@ def _one_line(code, err, expected=2):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_the_command_runs_real_batches_and_writes_a_loadable_best_yaml(tmp_path):
     code, _, err = nnosc("tune", "--trials", 3, "--batch", 2, "--out", tmp_path, "--params", "lambda_2", "l_D", *FAST)
     assert code == 0, err
@@ -307,6 +313,7 @@ def _spawn(*args, sigint=False):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["sqlite", "journal"])
 def test_two_processes_share_one_study_without_duplicate_trial_numbers(tmp_path, kind):
     storage = f"sqlite:///{tmp_path / 'shared.db'}" if kind == "sqlite" else str(tmp_path / "shared.journal")
@@ -325,6 +332,7 @@ def test_two_processes_share_one_study_without_duplicate_trial_numbers(tmp_path,
     assert sum(t.state in (TrialState.COMPLETE, TrialState.FAIL) for t in trials) == 8
 
 
+@pytest.mark.slow
 def test_ctrl_c_loses_only_the_running_batch_and_exits_130(tmp_path):
     proc = _spawn("--trials", 1000, "--batch", 2, "--out", tmp_path, "--params", "lambda_2", "--quiet",
                   "--set", "controller.compile=false", "--set", "warmup.passes=0", "--set", "warmup.seconds=1.5",

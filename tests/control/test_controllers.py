@@ -425,6 +425,7 @@ def test_filtered_step_is_eqs_118_to_122():
     torch.testing.assert_close(tau, _mv(J.transpose(-1, -2), F), rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", ["puma560", "ur5e"])
 def test_lagrangian_is_inverse_dynamics_with_mujocos_model(robot):
     """n = 6: τ = M J⁻¹ (a* − J̇ q̂̇) + c(q, q̂̇) + g(q) with a* = ẍd + Kv (ẋd − J q̂̇) + Kp e, where M
@@ -459,6 +460,7 @@ def test_lagrangian_is_inverse_dynamics_with_mujocos_model(robot):
 
 
 # --- n = 7 ----------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PRESETS)
 def test_panda_runs_end_to_end_with_its_posture_term(name):
     """n = 7: 0.3 s of closed loop at B = 2 gives (2, 7) torques, follows the circle and keeps the
@@ -553,6 +555,7 @@ def _gain_overrides(name: str, robot: int | None):
     return out + (["run.batch_size=3"] if robot is None else [])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PRESETS)
 def test_batch_with_per_robot_gains_equals_three_single_robots(name):
     """B = 3 robots with three gain sets ({per_robot: [...]}) and three start poses, 0.4 s of closed
@@ -606,6 +609,7 @@ def test_per_robot_gains_from_specs_equal_the_config_route(home):
 
 
 # --- closed-loop sanity -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_float32_controller_tracks_like_float64():
     """run.dtype=float32 tracks the circle like float64 over 0.8 s (the tool within 0.5 mm of it)."""
     tool, worst = {}, {}
@@ -625,6 +629,7 @@ def test_float32_controller_tracks_like_float64():
     assert float((tool["float32"] - tool["float64"]).norm()) < 5e-4  # [m]
 
 
+@pytest.mark.slow
 def test_observer_tracks_the_true_task_velocity():
     """x̂̇ against the plant's ground truth ẋ = J q̇ along the circle over 2 s, after the 1 s ramp
     (the controller never sees ẋ)."""
@@ -650,6 +655,7 @@ def test_observer_tracks_the_true_task_velocity():
     assert np.linalg.norm(err[:, 3:], axis=1).max() < 0.15  # [rad/s], encoder-quantisation level
 
 
+@pytest.mark.slow
 def test_lagrangian_with_a_perfect_plant_tracks_closely():
     """Frictionless plant, exact encoders, a fast velocity filter: the model-based baseline then
     leaves only the residual of the filter lag over 2 s (the model itself is exact)."""

@@ -1,12 +1,14 @@
 """The paper's figures are written for a short run (PNG files that open as images)."""
 
 import matplotlib.image as mpimg
+import pytest
 
 from torch_nnosc.workflow.config import load_config
 from torch_nnosc.workflow.experiment import Experiment
 from torch_nnosc.workflow.plots import save_run_figures
 
 
+@pytest.mark.slow
 def test_figures_of_a_short_run(tmp_path):
     cfg = load_config("nn_observer", ["controller.compile=false", "warmup.seconds=0.2", "logging.tensorboard=false"])
     record = Experiment(cfg).run()

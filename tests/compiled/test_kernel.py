@@ -7,13 +7,16 @@ import pytest
 import torch
 from torch import nn
 
-from torch_nnosc.compiled.kernel import Kernel, _stack_wrapper
+from torch_nnosc.compiled import _aoti_internals
+from torch_nnosc.compiled.kernel import Kernel
 from torch_nnosc.control.controllers import NNObserverController
 from torch_nnosc.errors import NonFiniteError
 from torch_nnosc.model.kinematics import Kinematics
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
 from torch_nnosc.workflow.config import load_config
+
+pytestmark = pytest.mark.slow  # compiles kernels (AOTInductor): 20-60 s each on a cold cache
 
 DT = 1e-3
 
@@ -131,7 +134,7 @@ def test_what_a_compiled_step_returns_is_not_rewritten_by_the_next_one(home_q):
     overwrites; the kernel keeps its outputs on the heap. So the torque and the ``last`` signals of
     one call keep their values through the next call, the torque holds a storage of its own, and the
     state buffers stay the same tensors, updated in place."""
-    assert _stack_wrapper() is not None  # this torch compiles small steps with stack intermediates
+    assert _aoti_internals.status()[0]  # this torch compiles small steps with stack intermediates
     compiled = build_controller(load_config("nn_observer"))
     target = _rest_target(home_q)
     tau = compiled(home_q, target)
@@ -164,7 +167,7 @@ def test_a_kernel_that_cannot_be_exported_warns_and_runs_eagerly(tmp_path, monke
     module = _Unexportable()
     kernel = Kernel(module, "unexportable-test", compile=True)
     x, y = torch.arange(6, dtype=torch.float64).reshape(2, 3), torch.ones(2, 3, dtype=torch.float64)
-    with pytest.warns(RuntimeWarning, match="compiling the control step failed .*running it eagerly"):
+    with pytest.warns(RuntimeWarning, match=r"the control step runs eagerly \(about 70x slower\): \w+"):
         out = kernel(0, x, y)
     expected = module(x, y)
     assert len(out) == 2

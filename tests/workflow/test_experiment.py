@@ -20,6 +20,7 @@ def _cfg(name="nn_observer", extra=()):
     return load_config(name, [*FAST, *extra])
 
 
+@pytest.mark.slow
 def test_warmup_from_zero_weights_is_stable_and_learns():
     """Two 1.5 s passes from zero weights: both finite and bounded, the second (starting learned) better,
     weight norms within their bounds W_M, V_M, the model comparison recorded."""
@@ -43,6 +44,7 @@ def test_warmup_from_zero_weights_is_stable_and_learns():
     assert math.isfinite(m.model_error["g_rel_mean"]) and math.isfinite(m.model_error["M_rel_mean"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("held_rows", [4, 4096], ids=["in-pieces", "one-batch"])
 def test_the_model_comparison_matches_the_model_at_each_sampled_step(monkeypatch, held_rows):
     """ĝx and M̂x against the rigid-body model, evaluated in batches after the steps, equal the same
@@ -73,6 +75,7 @@ def test_the_model_comparison_matches_the_model_at_each_sampled_step(monkeypatch
     assert rec.metrics.model_error["g_rel_mean"] == pytest.approx(float(rec.g_rel.mean()))
 
 
+@pytest.mark.slow
 def test_metrics_are_computed_from_the_ground_truth():
     """max/RMS ‖e_pos‖ against the recorded MuJoCo tool positions; 'after the first period' starts at
     one trajectory period (here 1 s, so that a 1.5 s run has one)."""
@@ -89,6 +92,7 @@ def test_metrics_are_computed_from_the_ground_truth():
     assert rec.t.shape == (1500,) and rec.torque.shape == (150, 1, 6)  # every 10th step
 
 
+@pytest.mark.slow
 def test_divergence_stops_with_a_clear_status():
     """A velocity gain far beyond what the filtered velocity's lag allows: the loop is unstable, the
     run stops when the error crosses the bound, with a message, and nothing non-finite was recorded."""
@@ -102,6 +106,7 @@ def test_divergence_stops_with_a_clear_status():
     assert np.isfinite(rec.e_pos[:n]).all()
 
 
+@pytest.mark.slow
 def test_one_diverging_robot_leaves_the_others_metrics_unchanged():
     """B = 3 with Kv {per_robot: [preset, 5000, preset]}: robot 1 diverges, the run goes on for the
     others, and their errors equal a single-robot run with the preset over the whole second."""
@@ -125,6 +130,7 @@ def test_one_diverging_robot_leaves_the_others_metrics_unchanged():
     assert m.per_robot_max_pos_mm[1] <= 20.0 + 1e-6  # its metrics stop at the bound
 
 
+@pytest.mark.slow
 def test_one_robot_at_a_singularity_leaves_the_others_running():
     """B = 3 with Λ1 {per_robot: [30, 3000, 30]}: robot 1 swings into a singular pose; only it should
     count as diverged, and the others should finish the run with their single-robot errors."""
@@ -142,6 +148,7 @@ def test_a_bad_trajectory_is_refused_before_any_simulation():
         Experiment(_cfg(extra=["trajectory.size=0.9"]))
 
 
+@pytest.mark.slow
 def test_payload_is_unknown_to_the_controller_but_felt():
     """A 3 kg payload from the start: the model-based controller does not know it, the tool hangs lower."""
     light = Experiment(_cfg("lagrangian", ["warmup.seconds=1.0"])).run()
@@ -155,6 +162,7 @@ def test_payload_is_unknown_to_the_controller_but_felt():
     assert light.metrics.payload == {} and heavy.metrics.payload == {}  # no pick-up inside the run
 
 
+@pytest.mark.slow
 def test_payload_recovery_metrics():
     """Observer on the PUMA, 5 kg picked up at 1.0 s of a 2.0 s run: the recovery keys are present and
     equal their definitions recomputed from the ground-truth error; the recovery is finite."""
@@ -192,6 +200,7 @@ def test_payload_recovery_metrics():
     assert "payload peak (mm)" in table and "recovery (s)" in table
 
 
+@pytest.mark.slow
 def test_the_payload_is_picked_up_at_payload_at():
     """Before payload_at the run equals a run without payload; after it, the payload is felt."""
     plain = Experiment(_cfg("lagrangian", ["warmup.seconds=0.7"])).run()
@@ -207,6 +216,7 @@ def test_a_payload_at_the_first_step_does_not_crash_the_metrics():
     assert Experiment(cfg).run().metrics.status == "ok"
 
 
+@pytest.mark.slow
 def test_table1_ordering_on_a_short_run():
     """One 1 s measured run per default preset, from zero weights (no warm-up pass): the observer's
     max position error is below the baseline's, which is below the filtered controller's, and in
@@ -236,6 +246,7 @@ def test_table1_ordering_on_a_short_run():
     assert "6.80 / 6.58" in table and "28.80 / 7.83" in table and "7.90 / 11.16" in table
 
 
+@pytest.mark.slow
 def test_table1_structure():
     """Learning controllers get their warm-up passes, the baseline none; the result is plain data."""
     configs = {n: _cfg(n, ["warmup.passes=1", "warmup.seconds=0.3"]) for n in ("nn_observer", "lagrangian")}
