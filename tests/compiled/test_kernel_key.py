@@ -50,8 +50,9 @@ def test_the_internals_are_used_only_on_a_tested_torch(monkeypatch):
     used, why = _aoti_internals.status()
     assert not used and "99.1.0 is not a tested release" in why
     monkeypatch.undo()
-    monkeypatch.setenv("TORCH_NNOSC_AOTI_INTERNALS", "0")
-    assert _aoti_internals.status() == (False, "off (TORCH_NNOSC_AOTI_INTERNALS=0)")
+    for off in ("0", "off", "False", "no", "nonsense"):
+        monkeypatch.setenv("TORCH_NNOSC_AOTI_INTERNALS", off)
+        assert _aoti_internals.status() == (False, f"off (TORCH_NNOSC_AOTI_INTERNALS={off.lower()})")
     monkeypatch.setenv("TORCH_NNOSC_AOTI_INTERNALS", "runner")  # one of the two alone, to measure it
     assert not _aoti_internals.status("stack")[0] and _aoti_internals.status("runner")[0] == used_here
 

@@ -67,7 +67,6 @@ def test_a_state_dict_loaded_with_assign_gives_the_same_torques_compiled(home_q)
     _run(reference, home_q, 3)
     state = {k: (_strided(v) if v.ndim and v.shape[-1] > 1 else v.clone()) for k, v in reference.state_dict().items()}
     loaded.load_state_dict(state, assign=True)
-    _run(loaded, home_q, 0)
     for a, b in zip(_run(reference, home_q), _run(loaded, home_q), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert loaded.compiled
@@ -89,9 +88,36 @@ def test_a_buffer_of_another_dtype_is_refused(home_q):
         _run(controller, home_q, 1)
 
 
-def test_to_another_dtype_is_not_refused(home_q):
+def test_to_another_dtype_moves_what_the_step_is_built_for(home_q):
+    """.float() is not refused, and after it a float64 buffer is (before the first call too)."""
+    reference = NNObserverController(dtype=torch.float32)
+    controller = NNObserverController()
+    controller.float()
+    torch.testing.assert_close(_run(controller, home_q.float(), 3)[-1], _run(reference, home_q.float(), 3)[-1])
+    fresh = NNObserverController()
+    fresh.observer.l_D = fresh.observer.l_D.float()  # before any call: refused all the same
+    with pytest.raises(ShapeError, match="l_D: the step is built for torch.float64"):
+        _run(fresh, home_q, 1)
+
+
+def test_a_non_contiguous_tensor_put_in_through_data_is_copied(home_q):
+    """``buffer.data = x`` keeps the buffer object: the per-call contiguity check still sees it."""
+    reference = NNObserverController(batch_size=2)
+    changed = NNObserverController(batch_size=2)
+    home_q = home_q.expand(2, -1).clone()
+    _run(reference, home_q, 2), _run(changed, home_q, 2)
+    buffer = changed.observer.l_D
+    buffer.data = _column_major(buffer.detach().clone())
+    assert changed.observer.l_D is buffer and not buffer.is_contiguous()
+    for a, b in zip(_run(reference, home_q), _run(changed, home_q), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert changed.observer.l_D.is_contiguous()
+
+
+def test_a_float32_state_dict_loaded_with_assign_is_refused(home_q):
     controller = NNObserverController()
     _run(controller, home_q, 1)
-    controller.float()
-    tau = _run(controller, home_q.float(), 1)[0]
-    assert tau.dtype == torch.float32 and torch.isfinite(tau).all()
+    state = {k: v.float() if v.is_floating_point() else v for k, v in controller.state_dict().items()}
+    controller.load_state_dict(state, assign=True)
+    with pytest.raises(ShapeError, match="the step is built for torch.float64 on cpu, got torch.float32"):
+        _run(controller, home_q, 1)

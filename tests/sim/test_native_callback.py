@@ -28,6 +28,9 @@ def test_a_missing_mujoco_library_is_a_typed_error_and_leaves_numpy_friction(mon
             plant_module._libmujoco()
         available, why = friction_helper_status()
         assert not available and "no-such-libmujoco" in why
+        plant = Plant(1, friction=False)  # the C step needs MuJoCo's library: the Python step instead
+        q = plant.step(np.zeros((1, 6)))
+        assert plant._cstep is None and q.shape == (1, 6) and bool(np.isfinite(q.numpy()).all())
     finally:
         plant_module._libmujoco.cache_clear()
 

@@ -86,3 +86,24 @@ def test_eval_does_not_stop_adaptation_and_adapt_false_does(home_q):
     for k in range(5):
         controller(home_q + 1e-4 * k, target)
     assert torch.equal(controller.networks.nets["g"].W, W1)
+
+
+@pytest.mark.parametrize(
+    ("name", "robot"), [("nn_filtered", "panda"), ("lagrangian", "puma560"), ("nn_observer", "ur5e")]
+)
+def test_every_controller_loads_from_one_robot_for_a_batch(tmp_path, name, robot):
+    """Filter stages keep their batch axis in the middle ((order, B, n)): expanded there too."""
+    from torch_nnosc.model.robot import load_robot
+
+    cfg = load_config(name, FAST, robot=robot)
+    controller = build_controller(cfg)
+    q = torch.tensor(load_robot(robot).keyframe("home"), dtype=torch.float64).unsqueeze(0)
+    p, R = Kinematics(load_robot(robot)).forward_kinematics(q)
+    target = TaskTarget.hold(p, R)
+    for k in range(10):
+        controller(q + 1e-4 * k, target)
+    path = save_checkpoint(tmp_path / "one.pt", controller, cfg, 0, 1)
+    single, batch = load_controller(path).controller, load_controller(path, batch_size=3).controller
+    tau1, tau3 = single(q, target), batch(q.expand(3, -1), target)
+    for row in range(3):
+        torch.testing.assert_close(tau3[row], tau1[0], rtol=0, atol=0)

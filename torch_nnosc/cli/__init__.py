@@ -25,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
@@ -150,6 +151,7 @@ def cmd_train(args) -> int:
 
     run = _resumed_run(args) if args.resume else _new_run(args)
     cfg, out = run.cfg, run.out
+    _compile_note(cfg)  # the first line: compiled, or eagerly and why
     ensure_dir(out)
     exp = Experiment(cfg, run.controller)
     if run.rng is not None:
@@ -171,7 +173,6 @@ def cmd_train(args) -> int:
         cfg.warmup.seconds,
         out,
     )
-    _compile_note(cfg)
     wall0 = time.perf_counter()
     on_pass = _checkpoint_writer(exp, out, run.history, bar)
     try:
@@ -337,6 +338,7 @@ def cmd_eval(args) -> int:
     out = Path(args.out) if args.out else ckpt_path.parent / "eval"
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
     controller, live, ckpt, cfg = _eval_controllers(args, ckpt_path)
+    _compile_note(cfg)  # the first line: compiled, or eagerly and why
     beside = live is not None
     ensure_dir(out)
     exp = Experiment(cfg, controller)
@@ -353,7 +355,6 @@ def cmd_eval(args) -> int:
         cfg.warmup.seconds,
         "off (then on, for comparison)" if beside else ("off" if args.no_adapt else "on"),
     )
-    _compile_note(cfg)
     adaptive = None
     try:
         _graceful_interrupts(args)
@@ -543,6 +544,7 @@ def cmd_compare(args) -> int:
         cfg = files.get(name) or load_config(name, overrides, robot=args.robot)
         cfg.logging.tensorboard = False
         configs[name] = cfg
+    _compile_note(configs[names[0]])  # the first line: compiled, or eagerly and why
     bar = _Bar(not args.quiet, configs[names[0]].plant.control_period)
     wall0 = time.perf_counter()
 
@@ -918,6 +920,13 @@ def main(argv: list[str] | None = None) -> int:
     # the command renders nothing with MuJoCo: no OpenGL probe (GLFW's starts a Python child process,
     # which a Ctrl-C at start-up would make print its own traceback)
     os.environ.setdefault("MUJOCO_GL", "disable")
+    with warnings.catch_warnings():
+        # the logger says it in one line; the same RuntimeWarning is for library users
+        warnings.filterwarnings("ignore", message="the control step runs eagerly", category=RuntimeWarning)
+        return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     with _Interrupts("nnosc"):
         args = _parser().parse_args(argv)
     args.argv = argv

@@ -36,8 +36,10 @@ def status(part: str = "") -> tuple[bool, str]:
 
     ``part`` asks for one of them, ``"stack"`` or ``"runner"``: ``TORCH_NNOSC_AOTI_INTERNALS=stack``
     (or ``=runner``) keeps only that one, to measure each alone; ``=0`` turns both off."""
-    setting = os.environ.get("TORCH_NNOSC_AOTI_INTERNALS", "1")
-    if setting == "0" or (part and setting in ("stack", "runner") and setting != part):
+    setting = os.environ.get("TORCH_NNOSC_AOTI_INTERNALS", "1").strip().lower()
+    if setting not in ("1", "on", "true", "yes", "stack", "runner"):  # 0, off, false, no, or unknown
+        return False, f"off (TORCH_NNOSC_AOTI_INTERNALS={setting})"
+    if part and setting in ("stack", "runner") and setting != part:
         return False, f"off (TORCH_NNOSC_AOTI_INTERNALS={setting})"
     release = ".".join(torch.__version__.split("+")[0].split(".")[:2])
     if release not in TESTED_TORCH:

@@ -13,8 +13,9 @@ The package is cached on disk (``$TORCH_NNOSC_CACHE``, default ``~/.cache/torch_
 of what determines its code (:func:`code_key`): the source of the modules the step is traced from
 (their syntax tree: a docstring or comment edit recompiles nothing), the step's static
 configuration and constants, argument shapes and dtypes, torch and pytorch-kinematics versions,
-the C++ compiler, Inductor's environment flags, the torch thread count and the CPU. A first
-compilation takes 20-60 s.
+the C++ compiler, Inductor's environment flags (``TORCHINDUCTOR_*``; options set on
+``torch._inductor.config`` from Python are not seen), the torch thread count, the CPU and the
+instruction set torch dispatches to. A first compilation takes 20-60 s.
 
 If a step cannot be compiled (no C++ compiler, an unsupported operation), it runs eagerly and
 computes the same thing ~70x slower: :func:`availability` says so before anything runs, and a
@@ -74,13 +75,13 @@ def compiler() -> tuple[str | None, str]:
 
 
 def availability(device: str | torch.device = "cpu") -> tuple[bool, str]:
-    """``(can compile, why not)`` for a step on ``device``: checked before anything runs."""
+    """``(can compile, why not)`` for a step on ``device`` (the same answer for CPU and CUDA today:
+    AOTInductor needs a C++ compiler for either): checked before anything runs."""
     if not hasattr(torch._inductor, "aoti_compile_and_package"):
         return False, f"torch {torch.__version__} has no AOTInductor packaging (torch >= 2.6)"
-    if torch.device(device).type == "cpu":
-        path, why = compiler()
-        if path is None:
-            return False, why
+    path, why = compiler()  # the host code of a CUDA step is C++ too
+    if path is None:
+        return False, why
     return True, ""
 
 
@@ -133,6 +134,7 @@ def code_key() -> str:
             repr(inductor_env),
             platform.machine(),
             hashlib.sha256(flags.encode()).hexdigest()[:16] if flags is not None else platform.processor(),
+            torch.backends.cpu.get_cpu_capability(),  # what Inductor vectorises for (ATEN_CPU_CAPABILITY)
             _aoti_internals.status("stack")[1],  # another library with the stack codegen
         ]
     )
@@ -158,8 +160,8 @@ class Kernel:
         self.failed: str | None = None
         if self.compile:
             ok, why = availability()
-            if not ok:
-                self._fail(why)
+            if not ok:  # known before anything runs: commands say it as their first line
+                self._fail(why, log_it=False)
 
     @property
     def compiled(self) -> bool:
@@ -229,6 +231,9 @@ class Kernel:
             cpu = all(a.device.type == "cpu" for a in args)
             with _quiet_inductor(), self._codegen(small and cpu) as options:
                 torch._inductor.aoti_compile_and_package(exported, package_path=tmp, inductor_configs=options)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o644 & ~umask)  # mkstemp's 0600: another user of a shared cache could not load it
             os.replace(tmp, path)  # atomic: another process never loads half a package
         finally:
             Path(tmp).unlink(missing_ok=True)
@@ -249,10 +254,11 @@ class Kernel:
             return _aoti_internals.flat_runner(compiled)
         return lambda flat: compiled(*flat)  # the public call (flattens the arguments as given)
 
-    def _fail(self, why: str) -> None:
+    def _fail(self, why: str, log_it: bool = True) -> None:
         self.failed = why
         message = f"the control step runs eagerly (about 70x slower): {why}"
-        log.warning(message)
+        if log_it:
+            log.warning(message)
         warnings.warn(message, RuntimeWarning, stacklevel=4)
 
 

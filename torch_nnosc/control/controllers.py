@@ -370,6 +370,7 @@ class TaskSpaceController(nn.Module):
         self._state_slots: list[tuple[nn.Module, str, str]] = []  # (module, buffer, kernel name)
         self._param_slots: list[tuple[nn.Module, str, str]] = []
         self._slot_shapes: dict[str, tuple[int, ...]] = {}  # kernel name -> the shape the step is built for
+        self._slot_kinds: dict[str, tuple[torch.dtype, torch.device]] = {}  # kernel name -> its dtype, device
         self._kernels: dict[tuple, Kernel] = {}
         # batch runs (a gain search): a robot whose step fails is held (zero torque, state kept)
         # instead of raising for the whole batch; held_rows (B,) says which ever were
@@ -395,11 +396,18 @@ class TaskSpaceController(nn.Module):
     # --- slots: which buffers the step reads and writes ---------------------------------------
     def _state(self, module: nn.Module, buffer: str, name: str) -> None:
         self._state_slots.append((module, buffer, name))
-        self._slot_shapes[f"{name}"] = tuple(cast(torch.Tensor, module._buffers[buffer]).shape)
+        self._record_slot(module, buffer, name)
 
     def _param(self, module: nn.Module, buffer: str, name: str) -> None:
         self._param_slots.append((module, buffer, name))
-        self._slot_shapes[f"{name}"] = tuple(cast(torch.Tensor, module._buffers[buffer]).shape)
+        self._record_slot(module, buffer, name)
+
+    def _record_slot(self, module: nn.Module, buffer: str, name: str) -> None:
+        """What the step is built for, per buffer: its shape at construction, its dtype and device
+        (at construction, then as ``.to()`` moves it)."""
+        t = cast(torch.Tensor, module._buffers[buffer])
+        self._slot_shapes[name] = tuple(t.shape)
+        self._slot_kinds[name] = (t.dtype, t.device)
 
     def _step_buffers(self) -> list[torch.Tensor]:
         """The state and parameter buffers the step reads (and the state ones it updates in place),
@@ -407,30 +415,28 @@ class TaskSpaceController(nn.Module):
         the shape it was exported with: a buffer re-assigned since the last call (``load_state_dict
         (assign=True)``, ``controller.l_D = ...``) is checked first, copied to a contiguous tensor of
         its own if it is not one, and refused (:class:`ShapeError`) if its shape, dtype or device
-        differ. Unchanged buffers cost one identity comparison per call."""
+        differ. Each call compares the buffers' identities and checks that they are contiguous (a
+        ``.data =`` assignment keeps the identity); an in-place ``resize_()`` or ``set_()`` of a buffer
+        to another shape is not checked."""
         slots = (*self._state_slots, *self._param_slots)
         # registered tensors (a None buffer is refused below); cast by name: no typing work per call
         buffers = cast("list[torch.Tensor]", [m._buffers[b] for m, b, _ in slots])
-        if tuple(map(id, buffers)) == self.__dict__.get("_checked_ids"):
+        if tuple(map(id, buffers)) == self.__dict__.get("_checked_ids") and all(
+            map(torch.Tensor.is_contiguous, buffers)
+        ):
             return buffers
-        kinds = self.__dict__.get("_slot_kinds")  # (dtype, device) per slot, as built or moved by .to()
         for i, (module, name, kernel_name) in enumerate(slots):
             t = buffers[i]
             where = f"{type(module).__name__}.{name}"
             if not isinstance(t, torch.Tensor):
                 raise ShapeError(f"{where}: expected a tensor, got {type(t).__name__}")
-            if tuple(t.shape) != self._slot_shapes[kernel_name]:
-                raise ShapeError(
-                    f"{where}: the step is built for shape {self._slot_shapes[kernel_name]}, got {tuple(t.shape)}"
-                )
-            if kinds is not None and (t.dtype, t.device) != kinds[i]:
-                raise ShapeError(
-                    f"{where}: the step is built for {kinds[i][0]} on {kinds[i][1]}, got {t.dtype} on {t.device}"
-                )
+            shape, (dtype, device) = self._slot_shapes[kernel_name], self._slot_kinds[kernel_name]
+            if tuple(t.shape) != shape:
+                raise ShapeError(f"{where}: the step is built for shape {shape}, got {tuple(t.shape)}")
+            if (t.dtype, t.device) != (dtype, device):
+                raise ShapeError(f"{where}: the step is built for {dtype} on {device}, got {t.dtype} on {t.device}")
             if not t.is_contiguous():
                 module._buffers[name] = buffers[i] = t.contiguous()
-        if kinds is None:
-            self.__dict__["_slot_kinds"] = [(t.dtype, t.device) for t in buffers]
         self.__dict__["_checked_ids"] = tuple(map(id, buffers))
         self.__dict__["_checked_refs"] = buffers  # keeps the ids above from being reused
         return buffers
@@ -490,9 +496,13 @@ class TaskSpaceController(nn.Module):
 
     def _apply(self, fn, recurse=True):
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
-        for cached in ("_input_spec_cached", "_slot_kinds", "_checked_ids", "_checked_refs"):
+        for cached in ("_input_spec_cached", "_checked_ids", "_checked_refs"):
             self.__dict__.pop(cached, None)
-        return super()._apply(fn, recurse)
+        out = super()._apply(fn, recurse)
+        slots = (*self.__dict__.get("_state_slots", ()), *self.__dict__.get("_param_slots", ()))
+        for module, buffer, name in slots:
+            self._record_slot(module, buffer, name)  # moved, or cast to another dtype, with the module
+        return out
 
     def _inputs_ready(self, q: TensorLike, target: TaskTarget) -> TypeGuard[torch.Tensor]:
         """Whether ``forward`` can hand its inputs to the kernel as they are: ``q`` and the four
@@ -782,7 +792,11 @@ class NNObserverController(_NNController):
         null_space: :class:`~torch_nnosc.control.specs.NullSpaceGains`, used only for a redundant arm.
         dt: control period [s]; batch_size: robots B.
         min_singular_value: ``ε`` of the singularity check (and ``λ`` of J⁺ for n > 6).
-        adapt: run the update laws; compile: compile the step ahead of time.
+        adapt: run the update laws (``.train()``/``.eval()`` leave this alone).
+        compile: compile the step ahead of time (AOTInductor). Default ``False``: the eager step, about
+            2.5 ms per call at B = 1. ``True``: the first call compiles for 20-60 s the first time
+            this configuration runs on the machine (then it loads from the cache in well under a
+            second), and later calls take tens of µs.
 
     The tuned values are the presets ``configs/<robot>/nn_observer.yaml``; build one with
     ``torch_nnosc.workflow.build.build_controller(torch_nnosc.workflow.config.load_config("nn_observer"))``.

@@ -67,6 +67,7 @@ class GroundTruth(NamedTuple):
 
 # --- the C helpers (csrc/plant.c) ----------------------------------------------------------------
 _NATIVE: ctypes.CDLL | None | Literal[False] = None  # None: not tried yet; False: unavailable
+_PREVIOUS_CALLBACK: object = None  # a C callback that ours calls after its own work
 # MuJoCo's shared library inside the mujoco package, as its wheels ship it (Linux, macOS, Windows)
 _LIBMUJOCO_PATTERNS = ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
 
@@ -114,8 +115,11 @@ def friction_callback_available() -> bool:
         return False
     try:
         previous = ctypes.c_void_p.in_dll(_libmujoco(), "mjcb_passive").value
-    except NativeLibraryError:
+    except NativeLibraryError as exc:
+        log.warning("%s: the plant computes friction in numpy", exc)
         return False
+    global _PREVIOUS_CALLBACK
+    _PREVIOUS_CALLBACK = current  # the bindings drop it once ours is set: kept alive for the chained call
     lib.nnosc_set_previous(ctypes.c_void_p(previous))
     mujoco.set_mjcb_passive(lib.nnosc_friction_passive)
     return True
@@ -396,7 +400,11 @@ class Plant:
             or self.device.type != "cpu"
         ):
             return None
-        mj = _libmujoco()
+        try:
+            mj = _libmujoco()
+        except NativeLibraryError as exc:
+            log.warning("%s: the plant steps through the mujoco package (slower)", exc)
+            return None
         self._q_out = np.zeros((1, self.robot.n_dof))
         self._keep = (self.torque_limit, self.resolution)  # the struct points into these arrays
         self._cstruct = _CPlantStruct(

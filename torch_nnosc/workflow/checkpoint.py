@@ -152,6 +152,17 @@ def _plain_text(text: str, limit: int = 200) -> str:
     return text[:limit] or "no detail"
 
 
+def _one_robot_to_batch(saved: torch.Tensor, expected: torch.Tensor | None, batch: int) -> torch.Tensor:
+    """A one-robot tensor copied to every robot: its batch axis (1 where ``expected`` has ``batch``,
+    wherever the buffer keeps it, e.g. a filter's ``(order, B, n)``) expanded; others as they are."""
+    if expected is None or saved.ndim != expected.ndim:
+        return saved
+    axes = [i for i, (a, b) in enumerate(zip(saved.shape, expected.shape, strict=True)) if a != b]
+    if len(axes) == 1 and saved.shape[axes[0]] == 1 and expected.shape[axes[0]] == batch:
+        return saved.expand(expected.shape).clone()
+    return saved
+
+
 def load_weights_(
     controller: TaskSpaceController,
     ckpt: dict,
@@ -168,13 +179,9 @@ def load_weights_(
     """
     expected = controller.state_dict()
     saved = ckpt["state_dict"]
-    if from_one_robot:  # (1, ...) -> (B, ...): each robot starts from the saved robot's state
-        saved = {
-            k: v.expand(expected[k].shape).clone()
-            if k in expected and v.ndim and v.shape[0] == 1 and v.shape[1:] == expected[k].shape[1:]
-            else v
-            for k, v in saved.items()
-        }
+    if from_one_robot:  # each robot starts from the saved robot's state
+        B = controller.batch_size
+        saved = {k: _one_robot_to_batch(v, expected.get(k), B) for k, v in saved.items()}
     missing = sorted(set(expected) - set(saved))
     unexpected = sorted(set(saved) - set(expected))
     if missing or unexpected:
