@@ -32,7 +32,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from torch_nnosc.choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
-from torch_nnosc.errors import CheckpointError, ConfigError, NNOSCError
+from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NNOSCError
 
 if TYPE_CHECKING:  # imported where used: `nnosc --help` loads neither
     from tqdm import tqdm
@@ -45,7 +45,7 @@ if TYPE_CHECKING:  # imported where used: `nnosc --help` loads neither
 __all__ = ["main"]
 
 log = logging.getLogger("torch_nnosc.cli")
-EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class _Bar:
@@ -458,7 +458,6 @@ def _eval_summary(
 # --- identify -----------------------------------------------------------------------------------
 def cmd_identify(args) -> int:
     from torch_nnosc._io import atomic_write_json, ensure_file_target
-    from torch_nnosc.errors import DivergenceError
     from torch_nnosc.workflow.checkpoint import load_checkpoint
     from torch_nnosc.workflow.identify import identify
 
@@ -697,7 +696,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="nnosc",
         description="NN adaptive operational-space control of a simulated arm "
         "(Soewandito, Oetomo & Ang 2010): PUMA 560, UR5e, Panda or your own MJCF/URDF.",
-        epilog="exit status: 0 ok, 1 a run diverged, 2 bad input, 130 interrupted",
+        epilog="exit status: 0 ok, 1 a run diverged, 2 bad input, 3 internal error (a bug), 130 interrupted",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -936,6 +935,9 @@ def _main(argv: list[str]) -> int:
             return args.func(args)
         with _Interrupts(f"nnosc {args.command}") as args.interrupts:
             return args.func(args)
+    except DivergenceError as exc:  # a run that diverged is not bad input
+        print(f"nnosc {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_DIVERGED
     except NNOSCError as exc:
         print(f"nnosc {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -946,6 +948,29 @@ def _main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print(f"nnosc {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug of the library: one line here, the traceback in a file
+        where = _crash_log(args.command, exc)
+        first = (str(exc).splitlines() or [""])[0][:200]
+        print(
+            f"nnosc {args.command}: internal error: {type(exc).__name__}: {first} "
+            f"(traceback in {where}; please report it with the output of `nnosc doctor`)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
+
+
+def _crash_log(command: str, exc: BaseException) -> str:
+    """Write ``exc``'s traceback to a new file in the temporary folder; its path (or why there is none)."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, path = tempfile.mkstemp(prefix=f"nnosc-{command}-", suffix=".log")
+        with os.fdopen(fd, "w") as fh:
+            fh.write("".join(traceback.format_exception(exc)))
+        return path
+    except OSError as err:
+        return f"nowhere: {err.strerror or err}"
 
 
 if __name__ == "__main__":
