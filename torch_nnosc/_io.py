@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -103,3 +103,28 @@ def cache_dir() -> Path:
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "torch_nnosc"
     )
     return Path(root)
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def refuse_replacing_inputs(
+    inputs: Mapping[str, str | os.PathLike | None], writes: Mapping[str, str | os.PathLike]
+) -> None:
+    """Before any work: refuse (:class:`OutputError`) a file the command would write that is one of
+    its inputs (the same file by path, link or hard link).
+
+    Args:
+        inputs: ``{what: path}`` of the files the command reads (``None``: not given).
+        writes: ``{what: path}`` of every file it would write.
+    """
+    given = {what: Path(path) for what, path in inputs.items() if path is not None}
+    for out_what, out_path in writes.items():
+        out = Path(out_path)
+        for in_what, path in given.items():
+            if _same(out, path):
+                raise OutputError(f"{out_what} {out} is the {in_what}: it would be overwritten; choose another path")

@@ -326,6 +326,20 @@ def _model_line(label: str, e: dict) -> None:
     )
 
 
+def _refuse_eval_outputs(ckpt_path: Path, out: Path, json_path: Path | None) -> None:
+    """Nothing eval writes replaces its checkpoint or another command's results."""
+    from torch_nnosc._io import refuse_replacing_inputs
+    from torch_nnosc.errors import OutputError
+
+    writes = {"metrics.json in --out": out / "metrics.json", **({"--json file": json_path} if json_path else {})}
+    refuse_replacing_inputs({"--checkpoint": ckpt_path}, writes)
+    if (out / "last.pt").is_file() and (out / "metrics.json").is_file():
+        raise OutputError(
+            f"--out {out} is a folder of nnosc train (last.pt, metrics.json): eval would replace its metrics.json; "
+            "choose another --out (default: <checkpoint folder>/eval)"
+        )
+
+
 def cmd_eval(args) -> int:
     """``nnosc eval``: a measured run of a checkpoint's controller (with ``--no-adapt`` frozen, beside an
     adaptive run of the same weights): the table, ``metrics.json`` and the figures."""
@@ -337,6 +351,7 @@ def cmd_eval(args) -> int:
     ckpt_path = Path(args.checkpoint)
     out = Path(args.out) if args.out else ckpt_path.parent / "eval"
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    _refuse_eval_outputs(ckpt_path, out, json_path)
     controller, live, ckpt, cfg = _eval_controllers(args, ckpt_path)
     _compile_note(cfg)  # the first line: compiled, or eagerly and why
     beside = live is not None
@@ -516,6 +531,11 @@ def cmd_compare(args) -> int:
     from torch_nnosc.workflow.experiment import format_table1, run_table1
 
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
+    if json_path is not None:
+        from torch_nnosc._io import refuse_replacing_inputs
+
+        inputs = {f"--config {path}": path for path in args.config or []}
+        refuse_replacing_inputs({**inputs, "--robot model file": args.robot}, {"--json file": json_path})
     shortcuts = (
         ("passes", "warmup.passes"),
         ("seconds", "warmup.seconds"),
@@ -590,6 +610,12 @@ def cmd_tune(args) -> int:
         ranges=ranges,
     )
     out = Path(args.out) if args.out else Path("runs") / f"tune_{cfg.name}"
+    from torch_nnosc._io import refuse_replacing_inputs
+    from torch_nnosc.workflow.tune import OUTPUT_FILES
+
+    refuse_replacing_inputs(
+        {"--config": args.config, "--robot model file": args.robot}, {f"{n} in --out": out / n for n in OUTPUT_FILES}
+    )
     _compile_note(cfg)
     from torch_nnosc.workflow import experiment  # noqa: F401 - the imports done, a Ctrl-C from here on is handled by tune()
     from torch_nnosc.workflow.tune import _optuna
