@@ -1,6 +1,7 @@
 """Atomic writes and output checks: a failed write leaves the old file and no temporary file."""
 
 import json
+import os
 
 import pytest
 
@@ -87,3 +88,16 @@ def test_the_test_session_caches_kernels_outside_the_home_folder():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env={**os.environ})
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == str(kernel_cache_dir())
+
+
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_written_files_follow_the_umask(tmp_path, umask, mode):
+    from torch_nnosc._io import atomic_write_text
+
+    old = os.umask(umask)
+    try:
+        path = atomic_write_text(tmp_path / "out.txt", "x")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == mode
+    assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]

@@ -43,7 +43,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from torch_nnosc._io import cache_dir
+from torch_nnosc._io import cache_dir, current_umask
 from torch_nnosc._machine import cpuinfo, distribution_version
 from torch_nnosc.compiled import _aoti_internals
 from torch_nnosc.compiled.decompositions import step_decompositions
@@ -231,9 +231,7 @@ class Kernel:
             cpu = all(a.device.type == "cpu" for a in args)
             with _quiet_inductor(), self._codegen(small and cpu) as options:
                 torch._inductor.aoti_compile_and_package(exported, package_path=tmp, inductor_configs=options)
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o644 & ~umask)  # mkstemp's 0600: another user of a shared cache could not load it
+            os.chmod(tmp, 0o644 & ~current_umask())  # mkstemp's 0600: another user of a shared cache could not load it
             os.replace(tmp, path)  # atomic: another process never loads half a package
         finally:
             Path(tmp).unlink(missing_ok=True)
