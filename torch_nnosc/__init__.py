@@ -41,6 +41,7 @@ _LAZY = {
             "OutputError",
             "TuneError",
             "NativeLibraryError",
+            "DeviceError",
         ],
         "errors",
     ),
@@ -141,6 +142,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs only; nothing is imported at run
     from torch_nnosc.errors import (
         CheckpointError,
         ConfigError,
+        DeviceError,
         DivergenceError,
         ModelFileError,
         NativeLibraryError,

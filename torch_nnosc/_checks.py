@@ -12,12 +12,24 @@ import os
 from collections.abc import Sequence
 from typing import TypeAlias
 
+import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from torch_nnosc.errors import ConfigError, NonFiniteError, ShapeError
+from torch_nnosc.errors import ConfigError, DeviceError, NonFiniteError, ShapeError
 
-__all__ = ["TensorLike", "as_batch", "finite_number", "positive_int", "gain_tensor", "check_gain", "check_memory"]
+__all__ = [
+    "TensorLike",
+    "as_batch",
+    "finite_number",
+    "positive_int",
+    "gain_tensor",
+    "check_gain",
+    "check_memory",
+    "check_dtype",
+    "check_device",
+    "check_bool",
+]
 
 TensorLike: TypeAlias = torch.Tensor | ArrayLike
 """What the public methods accept for a state or a target: a tensor, a numpy array, a (nested) list or a number."""
@@ -193,3 +205,37 @@ def check_memory(nbytes: int, what: str, *, error: type[Exception] = ConfigError
     have = physical_memory()
     if have is not None and nbytes > have:
         raise error(f"{what} needs about {nbytes / 2**30:.1f} GiB of memory, this machine has {have / 2**30:.1f} GiB")
+
+
+_DTYPES = (torch.float32, torch.float64)
+
+
+def check_dtype(dtype: object, what: str = "dtype") -> torch.dtype:
+    """``dtype`` if it is ``torch.float32`` or ``torch.float64`` (what the controllers and plant compute in)."""
+    if not isinstance(dtype, torch.dtype) or dtype not in _DTYPES:
+        raise ConfigError(f"{what} must be torch.float32 or torch.float64, got {_short(dtype)}")
+    return dtype
+
+
+def check_device(device: object, what: str = "device") -> torch.device:
+    """``device`` as a ``torch.device`` on which the package runs: the CPU, or a CUDA device that is there."""
+    if device is not None and not isinstance(device, (str, int, torch.device)):
+        raise DeviceError(f"{what}: not a torch device: {_short(device)}")
+    try:
+        dev = torch.device("cpu" if device is None else device)
+    except (RuntimeError, TypeError, ValueError):
+        raise DeviceError(f"{what}: not a torch device: {_short(device)}") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise DeviceError(f"{what} {str(dev)!r}: torch_nnosc runs on 'cpu' or 'cuda'")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise DeviceError(f"{what} {str(dev)!r}: no CUDA device is available (torch {torch.__version__})")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise DeviceError(f"{what} {str(dev)!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    return dev
+
+
+def check_bool(value: object, name: str) -> bool:
+    """``value`` if it is a bool (numpy's included): ``"no"`` or ``1`` are refused, not read as true."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ConfigError(f"{name} must be True or False, got {_short(value)}")

@@ -22,6 +22,8 @@ __all__ = [
     "DivergenceError",
     "OutputError",
     "TuneError",
+    "NativeLibraryError",
+    "DeviceError",
 ]
 
 
@@ -80,3 +82,7 @@ class TuneError(NNOSCError, ValueError):
 
 class NativeLibraryError(NNOSCError, RuntimeError):
     """A native library the package needs (MuJoCo's shared library) cannot be found or loaded."""
+
+
+class DeviceError(NNOSCError, ValueError):
+    """A device this build or machine does not have (CUDA on a CPU build), or one the package does not run on."""

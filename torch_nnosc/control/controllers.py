@@ -40,6 +40,7 @@ The Lagrangian baseline knows M(q) and uses the dynamically consistent one, ``I 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, TypeGuard, cast
@@ -47,7 +48,16 @@ from typing import ClassVar, TypeGuard, cast
 import torch
 from torch import nn
 
-from torch_nnosc._checks import TensorLike, as_batch, finite_number, gain_tensor, positive_int
+from torch_nnosc._checks import (
+    TensorLike,
+    as_batch,
+    check_bool,
+    check_device,
+    check_dtype,
+    finite_number,
+    gain_tensor,
+    positive_int,
+)
 from torch_nnosc.choices import BoundMode, ControllerType, InitMode
 from torch_nnosc.compiled.kernel import Kernel
 from torch_nnosc.control.filters import BackwardDifferenceFilter, filter_step
@@ -68,7 +78,7 @@ from torch_nnosc.control.specs import (
     NullSpaceGains,
     ObserverGains,
 )
-from torch_nnosc.errors import NNOSCError, NonFiniteError, ShapeError, SingularityError
+from torch_nnosc.errors import ConfigError, NNOSCError, NonFiniteError, ShapeError, SingularityError
 from torch_nnosc.model.dynamics import RigidBodyDynamics
 from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
 from torch_nnosc.model.linalg import jacobian_inverse_tensor, spd_inverse
@@ -334,6 +344,20 @@ class _StepModule(nn.Module):
 
 
 # --- the controllers ------------------------------------------------------------------------------
+def _robot(robot: object) -> RobotDescription:
+    """A controller's arm: a :class:`RobotDescription`, an embedded robot's name or a model file's path
+    (loaded with :func:`~torch_nnosc.model.robot.load_robot`), or ``None`` for the PUMA 560."""
+    if robot is None:
+        return load_robot()
+    if isinstance(robot, (str, os.PathLike)):
+        return load_robot(robot)
+    if not isinstance(robot, RobotDescription):
+        raise ConfigError(
+            f"robot must be a RobotDescription, a robot name or a model file path, got {type(robot).__name__}"
+        )
+    return robot
+
+
 class TaskSpaceController(nn.Module):
     """Common plumbing: kinematics, control period, input checks and the ``forward`` contract."""
 
@@ -355,7 +379,8 @@ class TaskSpaceController(nn.Module):
         null_space: NullSpaceGains,
     ):
         super().__init__()
-        self.robot = load_robot() if robot is None else robot
+        self.robot = _robot(robot)
+        dtype, device = check_dtype(dtype), check_device(device)
         self.dt = finite_number(dt, "control period dt")
         self.batch_size = positive_int(batch_size, "batch_size")
         self.min_singular_value = finite_number(min_singular_value, "min_singular_value")
@@ -363,7 +388,7 @@ class TaskSpaceController(nn.Module):
         if self.n_dof < 6:
             raise ShapeError(f"{self.robot.name} has {self.n_dof} joints: a 6-D task needs at least 6")
         self.kinematics = Kinematics(self.robot, dtype=dtype, device=device)
-        self.compile = bool(compile)
+        self.compile = check_bool(compile, "compile")
         self._last_packed: torch.Tensor | None = None  # the last call's signals, (B, Σ); see `last`
         self._last_views: dict[str, torch.Tensor] | None = None
         self._active: Kernel | None = None  # the kernel for the current adapt / dtype / device
@@ -702,6 +727,8 @@ class _NNController(TaskSpaceController):
         adapt: bool,
     ):
         super().__init__(robot, dt, batch_size, dtype, device, min_singular_value, compile, null_space)
+        adapt = check_bool(adapt, "adapt")
+        dtype, device = self.dtype, self.device
         self.spec = networks
         self.networks = TermNetworks(
             self.n_dof,
@@ -726,7 +753,7 @@ class _NNController(TaskSpaceController):
 
     @adapt.setter
     def adapt(self, value: bool) -> None:
-        self._adapt = bool(value)
+        self._adapt = check_bool(value, "adapt")
         self._active = None
 
     def _add_network_slots(self) -> None:

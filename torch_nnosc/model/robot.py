@@ -170,6 +170,11 @@ def _readonly(a: ArrayLike) -> np.ndarray:
 
 def robot_path(model: str | os.PathLike) -> Path:
     """The file of an embedded robot (``puma560``, ``ur5e``, ``panda``) or a user's model path."""
+    if not isinstance(model, (str, os.PathLike)):
+        raise ModelFileError(
+            f"model must be an embedded robot's name ({', '.join(EMBEDDED_ROBOTS)}) or a file path, "
+            f"got {type(model).__name__}"
+        )
     if str(model) in EMBEDDED_ROBOTS:
         return Path(str(resources.files("torch_nnosc.model") / "assets" / f"{model}.xml"))
     path = Path(model)

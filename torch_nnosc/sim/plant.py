@@ -41,7 +41,15 @@ import torch
 from mujoco.batch import Batch
 from numpy.typing import ArrayLike
 
-from torch_nnosc._checks import TensorLike, as_batch, check_memory, finite_number, positive_int
+from torch_nnosc._checks import (
+    TensorLike,
+    as_batch,
+    check_device,
+    check_dtype,
+    check_memory,
+    finite_number,
+    positive_int,
+)
 from torch_nnosc.errors import ConfigError, NativeLibraryError, NonFiniteError
 from torch_nnosc.model.friction import friction_torque
 from torch_nnosc.model.robot import RobotDescription, compile_model, load_robot, model_spec
@@ -324,7 +332,7 @@ class Plant:
         self.quantize = bool(quantize)
         self.noise_std = np.broadcast_to(noise, (self.robot.n_dof,)).copy()
         self._noisy = bool(np.any(self.noise_std > 0))
-        self.dtype, self.device = dtype, torch.device(device)
+        self.dtype, self.device = check_dtype(dtype), check_device(device)
         self.resolution = self.robot.encoder_resolution.copy()
         self.torque_limit = self.robot.torque_limit.copy()
         self._rng = np.random.default_rng(seed)
