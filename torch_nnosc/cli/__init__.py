@@ -236,8 +236,10 @@ def _resumed_run(args) -> _TrainRun:
             "start the run again without --resume)"
         )
     controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
-    if args.robot is not None and args.robot != ckpt.get("robot", cfg.robot.model):
-        raise ConfigError(f"--robot {args.robot}: {out / 'last.pt'} was trained on {ckpt.get('robot')}")
+    if args.robot is not None:
+        from torch_nnosc.workflow.checkpoint import check_robot_argument
+
+        check_robot_argument(ckpt, args.robot, str(out / "last.pt"))
     start = int(ckpt["pass_index"]) + 1
     if start >= cfg.warmup.passes:
         raise ConfigError(
@@ -402,8 +404,10 @@ def _eval_controllers(
     from torch_nnosc.workflow.checkpoint import load_controller
 
     controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
-    if args.robot is not None and args.robot != ckpt.get("robot"):
-        raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {ckpt.get('robot')}")
+    if args.robot is not None:
+        from torch_nnosc.workflow.checkpoint import check_robot_argument
+
+        check_robot_argument(ckpt, args.robot, str(ckpt_path))
     # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
     # loaded now so that both runs see the same file
     beside = args.no_adapt and cfg.controller.type != "lagrangian"
@@ -484,9 +488,9 @@ def cmd_identify(args) -> int:
             f"--json {json_path}: would replace {'--out' if json_path.resolve() == out.resolve() else '--checkpoint'}"
         )
     if args.robot is not None:
-        robot = load_checkpoint(ckpt_path).get("robot")
-        if args.robot != robot:
-            raise ConfigError(f"--robot {args.robot}: {ckpt_path} holds a controller for {robot}")
+        from torch_nnosc.workflow.checkpoint import check_robot_argument
+
+        check_robot_argument(load_checkpoint(ckpt_path), args.robot, str(ckpt_path))
     bar = _Bar(False, 1e-3)
 
     def ready(cfg) -> None:  # everything is checked: from here Ctrl-C stops cleanly, writing nothing

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import datetime as _dt
+import hashlib
 import os
 import pickle
 import re
@@ -34,10 +35,11 @@ import torch
 
 from torch_nnosc import __version__
 from torch_nnosc._checks import positive_int
-from torch_nnosc._io import atomic_write
+from torch_nnosc._io import atomic_write, atomic_write_text, cache_dir
 from torch_nnosc.choices import ControllerType
 from torch_nnosc.control.controllers import TaskSpaceController
 from torch_nnosc.errors import CheckpointError, ConfigError
+from torch_nnosc.model.robot import EMBEDDED_ROBOTS
 from torch_nnosc.workflow.build import build_controller
 from torch_nnosc.workflow.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 
@@ -88,10 +90,68 @@ def save_checkpoint(
         "passes": int(passes),
         "metrics": list(metrics or []),
         "plant_rng": plant_rng,
+        "robot_model": model_record(cfg.robot.model),
     }
     if identification is not None:
         payload["identification"] = identification
     return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+_EMBED_BELOW_BYTES = 4 * 2**20  # a model file up to this size travels inside the checkpoint
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def model_record(model: str) -> dict | None:
+    """What a checkpoint keeps of a user's model file (``None`` for an embedded robot): the name it
+    was given, its SHA-256 and, up to 4 MiB, its text, so that the weights are checked against (or
+    run on) the arm they were learned for wherever the checkpoint is loaded."""
+    if model in EMBEDDED_ROBOTS:
+        return None
+    path = Path(model)
+    data = path.read_bytes()
+    text = data.decode("utf-8", errors="replace") if len(data) <= _EMBED_BELOW_BYTES else None
+    return {"name": str(model), "suffix": path.suffix, "sha256": hashlib.sha256(data).hexdigest(), "text": text}
+
+
+def _saved_model_path(ckpt: dict, model: str, source: str) -> str:
+    """The model file to rebuild the checkpoint's controller on: ``model`` if it holds the saved file's
+    content, the saved copy (written to the cache) if ``model`` is not there; another file is refused."""
+    record = ckpt.get("robot_model")
+    if not isinstance(record, dict):  # a 0.1.0 checkpoint, or an embedded robot
+        return model
+    path = Path(model)
+    if path.is_file():
+        digest = _digest(path)
+        if digest != record.get("sha256"):
+            raise CheckpointError(
+                f"{source}: holds a controller for the model file {record.get('name')!r} (sha256 "
+                f"{str(record.get('sha256'))[:12]}), but {model} is another file (sha256 {digest[:12]})"
+            )
+        return model
+    if not isinstance(record.get("text"), str):
+        raise CheckpointError(f"{source}: its model file {model} is not there and the checkpoint holds no copy")
+    copy_path = cache_dir() / "models" / f"{record['sha256']}{record.get('suffix') or '.xml'}"
+    if not copy_path.is_file():
+        atomic_write_text(copy_path, record["text"])
+    return str(copy_path)
+
+
+def check_robot_argument(ckpt: dict, given: str, source: str) -> None:
+    """``--robot`` given beside a checkpoint: its robot's name when embedded, or a file with the saved
+    model's content; anything else is refused (:class:`ConfigError`), naming both."""
+    record = ckpt.get("robot_model")
+    if isinstance(record, dict):
+        if Path(given).is_file() and _digest(Path(given)) == record.get("sha256"):
+            return
+        raise ConfigError(
+            f"--robot {given}: {source} holds a controller for the model file {record.get('name')!r} "
+            f"(sha256 {str(record.get('sha256'))[:12]}), not {given}"
+        )
+    if given != ckpt.get("robot"):
+        raise ConfigError(f"--robot {given}: {source} holds a controller for {ckpt.get('robot')}")
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
@@ -273,6 +333,7 @@ def load_controller(
     ):
         if now != before:  # an override: the weights fit only what they were learned for
             raise ConfigError(f"{source}: {key}: {path} holds weights for {before!r}, they cannot be loaded as {now!r}")
+    cfg.robot.model = _saved_model_path(ckpt, cfg.robot.model, str(path))
     saved_batch = int(ckpt["batch_size"])
     batch = saved_batch if batch_size is None else positive_int(batch_size, "batch_size")
     if batch != saved_batch and saved_batch != 1:
