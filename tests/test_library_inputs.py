@@ -46,3 +46,25 @@ def test_the_adapt_setter_takes_bools_only():
 def test_a_robot_name_or_path_is_loaded(home_q):
     by_name = tn.NNObserverController("ur5e")
     assert by_name.robot.name == tn.load_robot("ur5e").name and by_name.n_dof == 6
+
+
+def test_load_controller_flags_and_plant_options_are_checked(tmp_path):
+    from torch_nnosc.workflow.build import build_controller
+    from torch_nnosc.workflow.config import load_config
+
+    cfg = load_config("nn_observer", ["controller.compile=false"])
+    path = tn.save_checkpoint(tmp_path / "c.pt", build_controller(cfg), cfg, 0, 1)
+    for kw in ({"compile": "false"}, {"adapt": "no"}, {"adapt": 2}, {"continue_run": "no"}):
+        with pytest.raises(tn.ConfigError, match="must be True or False"):
+            tn.load_controller(path, **kw)
+    for kw in ({"friction": "no"}, {"quantize": 2.0}):
+        with pytest.raises(tn.ConfigError, match="must be True or False"):
+            tn.Plant(1, **kw)
+    for bad in (-1, 2.5, "2", True):
+        with pytest.raises(tn.ConfigError, match="nthread"):
+            tn.Plant(1, nthread=bad)
+
+
+def test_a_huge_batch_is_refused_before_allocating():
+    with pytest.raises(tn.ConfigError, match="a controller of 100000000 robots"):
+        tn.LagrangianController(batch_size=10**8)

@@ -131,15 +131,19 @@ def refuse_replacing_inputs(
     inputs: Mapping[str, str | os.PathLike | None], writes: Mapping[str, str | os.PathLike]
 ) -> None:
     """Before any work: refuse (:class:`OutputError`) a file the command would write that is one of
-    its inputs (the same file by path, link or hard link).
+    its inputs (the same file by path, link or hard link), or that holds another run's results (a
+    ``.pt`` checkpoint, the ``metrics.json`` beside a ``last.pt``).
 
     Args:
         inputs: ``{what: path}`` of the files the command reads (``None``: not given).
         writes: ``{what: path}`` of every file it would write.
     """
-    given = {what: Path(path) for what, path in inputs.items() if path is not None}
+    given = {what: Path(path) for what, path in inputs.items() if path is not None and Path(path).is_file()}
     for out_what, out_path in writes.items():
         out = Path(out_path)
         for in_what, path in given.items():
             if _same(out, path):
                 raise OutputError(f"{out_what} {out} is the {in_what}: it would be overwritten; choose another path")
+        train_metrics = out.name == "metrics.json" and (out.parent / "last.pt").exists()
+        if out.is_file() and (out.suffix == ".pt" or train_metrics):
+            raise OutputError(f"{out_what} {out} holds another run's results (a checkpoint or train's metrics.json)")

@@ -65,3 +65,21 @@ def test_tune_refuses_an_out_that_holds_its_config_under_an_output_name(tmp_path
     before = config.read_bytes()
     _refused(run_nnosc("tune", "--config", config, "--out", out, "--trials", "1"), "best.yaml in --out", "--config")
     assert config.read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["best.yaml"]
+
+
+def test_a_json_over_another_checkpoint_or_trains_metrics_is_refused(checkpoint):
+    other = checkpoint.parent / "pass_01.pt"
+    other.write_bytes(checkpoint.read_bytes())
+    _refused(run_nnosc("eval", "--checkpoint", checkpoint, "--json", other), "holds another run's results")
+    metrics = checkpoint.parent / "metrics.json"
+    metrics.write_text("{}\n")
+    _refused(run_nnosc("eval", "--checkpoint", checkpoint, "--json", metrics), "holds another run's results")
+    assert metrics.read_text() == "{}\n" and other.read_bytes() == checkpoint.read_bytes()
+
+
+def test_a_preset_name_is_not_a_file_it_could_overwrite(tmp_path, monkeypatch):
+    """``--config nn_observer`` names a preset: a --json of the same name in the current folder is fine."""
+    from torch_nnosc._io import refuse_replacing_inputs
+
+    monkeypatch.chdir(tmp_path)
+    refuse_replacing_inputs({"--config nn_observer": "nn_observer"}, {"--json file": "nn_observer"})

@@ -333,13 +333,13 @@ def _refuse_eval_outputs(ckpt_path: Path, out: Path, json_path: Path | None) -> 
     from torch_nnosc._io import refuse_replacing_inputs
     from torch_nnosc.errors import OutputError
 
-    writes = {"metrics.json in --out": out / "metrics.json", **({"--json file": json_path} if json_path else {})}
-    refuse_replacing_inputs({"--checkpoint": ckpt_path}, writes)
     if (out / "last.pt").is_file() and (out / "metrics.json").is_file():
         raise OutputError(
             f"--out {out} is a folder of nnosc train (last.pt, metrics.json): eval would replace its metrics.json; "
             "choose another --out (default: <checkpoint folder>/eval)"
         )
+    writes = {"metrics.json in --out": out / "metrics.json", **({"--json file": json_path} if json_path else {})}
+    refuse_replacing_inputs({"--checkpoint": ckpt_path}, writes)
 
 
 def cmd_eval(args) -> int:

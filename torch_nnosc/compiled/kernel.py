@@ -71,6 +71,8 @@ def compiler() -> tuple[str | None, str]:
         out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError) as exc:
         return None, f"the C++ compiler {path} does not run ({exc})"
+    if out.returncode != 0:
+        return None, f"the C++ compiler {path} does not run ('{name} --version' exits {out.returncode})"
     return path, (out.stdout.splitlines() or ["?"])[0]
 
 

@@ -54,6 +54,7 @@ from torch_nnosc._checks import (
     check_bool,
     check_device,
     check_dtype,
+    check_memory,
     finite_number,
     gain_tensor,
     positive_int,
@@ -383,6 +384,9 @@ class TaskSpaceController(nn.Module):
         dtype, device = check_dtype(dtype), check_device(device)
         self.dt = finite_number(dt, "control period dt")
         self.batch_size = positive_int(batch_size, "batch_size")
+        # the kinematics and the step's matrices of every robot (6 x n and n x n, a few dozen of them)
+        n = self.robot.n_dof
+        check_memory(self.batch_size * 64 * (36 + 6 * n + n * n) * 8, f"a controller of {self.batch_size} robots")
         self.min_singular_value = finite_number(min_singular_value, "min_singular_value")
         self.n_dof = self.robot.n_dof
         if self.n_dof < 6:

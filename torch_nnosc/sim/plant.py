@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike
 from torch_nnosc._checks import (
     TensorLike,
     as_batch,
+    check_bool,
     check_device,
     check_dtype,
     check_memory,
@@ -310,7 +311,7 @@ class Plant:
         if friction_backend not in ("auto", "c", "numpy"):
             raise ConfigError(f"friction_backend must be 'auto', 'c' or 'numpy', got {friction_backend!r}")
 
-        self.friction = bool(friction)
+        self.friction = check_bool(friction, "friction")
         use_c = friction_backend != "numpy" and self.friction and friction_callback_available()
         if friction_backend == "c" and self.friction and not use_c:
             raise ConfigError("friction_backend 'c': the C friction callback could not be built here")
@@ -329,7 +330,7 @@ class Plant:
             )
         self.substeps = int(round(n_sub))
         self.control_period = float(control_period)
-        self.quantize = bool(quantize)
+        self.quantize = check_bool(quantize, "quantize")
         self.noise_std = np.broadcast_to(noise, (self.robot.n_dof,)).copy()
         self._noisy = bool(np.any(self.noise_std > 0))
         self.dtype, self.device = check_dtype(dtype), check_device(device)
@@ -338,6 +339,7 @@ class Plant:
         self._rng = np.random.default_rng(seed)
         if nthread is None:
             nthread = 1 if self.batch_size < 64 else 0
+        nthread = positive_int(nthread, "nthread", minimum=0, maximum=4096)
         self._sim = _Single(self.model) if self.batch_size == 1 else _Batched(self.model, self.batch_size, nthread)
         sim = self._sim
         self._qpos, self._qvel, self._ctrl, self._qfrc = sim.qpos, sim.qvel, sim.ctrl, sim.qfrc_applied

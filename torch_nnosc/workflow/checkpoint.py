@@ -34,7 +34,7 @@ from typing import NamedTuple
 import torch
 
 from torch_nnosc import __version__
-from torch_nnosc._checks import positive_int
+from torch_nnosc._checks import check_bool, positive_int
 from torch_nnosc._io import atomic_write, atomic_write_text, cache_dir
 from torch_nnosc.choices import ControllerType
 from torch_nnosc.control.controllers import TaskSpaceController
@@ -324,9 +324,10 @@ def load_controller(
         else saved
     )
     if compile is not None:
-        cfg.controller.compile = bool(compile)
+        cfg.controller.compile = check_bool(compile, "compile")
     if adapt is not None and cfg.controller.type != "lagrangian":
-        cfg.controller.adapt = bool(adapt)
+        cfg.controller.adapt = check_bool(adapt, "adapt")
+    continue_run = check_bool(continue_run, "continue_run")
     for key, now, before in (
         ("controller.type", cfg.controller.type, saved.controller.type),
         ("robot.model", cfg.robot.model, saved.robot.model),
