@@ -217,20 +217,20 @@ def check_dtype(dtype: object, what: str = "dtype") -> torch.dtype:
     return dtype
 
 
-def check_device(device: object, what: str = "device") -> torch.device:
+def check_device(device: object, what: str = "device", *, error: type[Exception] = DeviceError) -> torch.device:
     """``device`` as a ``torch.device`` on which the package runs: the CPU, or a CUDA device that is there."""
     if device is not None and not isinstance(device, (str, int, torch.device)):
-        raise DeviceError(f"{what}: not a torch device: {_short(device)}")
+        raise error(f"{what}: not a torch device: {_short(device)}")
     try:
         dev = torch.device("cpu" if device is None else device)
     except (RuntimeError, TypeError, ValueError):
-        raise DeviceError(f"{what}: not a torch device: {_short(device)}") from None
+        raise error(f"{what}: not a torch device: {_short(device)}") from None
     if dev.type not in ("cpu", "cuda"):
-        raise DeviceError(f"{what} {str(dev)!r}: torch_nnosc runs on 'cpu' or 'cuda'")
+        raise error(f"{what} {str(dev)!r}: torch_nnosc runs on 'cpu' or 'cuda'")
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise DeviceError(f"{what} {str(dev)!r}: no CUDA device is available (torch {torch.__version__})")
+        raise error(f"{what} {str(dev)!r}: no CUDA device is available (torch {torch.__version__})")
     if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise DeviceError(f"{what} {str(dev)!r}: only {torch.cuda.device_count()} CUDA device(s)")
+        raise error(f"{what} {str(dev)!r}: only {torch.cuda.device_count()} CUDA device(s)")
     return dev
 
 

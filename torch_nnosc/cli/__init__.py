@@ -32,7 +32,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from torch_nnosc.choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
-from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NNOSCError
+from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NNOSCError, OutputError
 
 if TYPE_CHECKING:  # imported where used: `nnosc --help` loads neither
     from tqdm import tqdm
@@ -331,7 +331,6 @@ def _model_line(label: str, e: dict) -> None:
 def _refuse_eval_outputs(ckpt_path: Path, out: Path, json_path: Path | None) -> None:
     """Nothing eval writes replaces its checkpoint or another command's results."""
     from torch_nnosc._io import refuse_replacing_inputs
-    from torch_nnosc.errors import OutputError
 
     if (out / "last.pt").is_file() and (out / "metrics.json").is_file():
         raise OutputError(

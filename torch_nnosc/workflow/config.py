@@ -40,7 +40,7 @@ import yaml
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-from torch_nnosc._checks import check_memory, gain_tensor
+from torch_nnosc._checks import check_device, check_memory, gain_tensor
 from torch_nnosc.choices import (
     BoundMode,
     ControllerType,
@@ -955,13 +955,4 @@ def config_stability_products(cfg: ExperimentConfig) -> dict[str, float]:
 
 
 def _check_device(source: str, device: str) -> None:
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError, ValueError):
-        raise _fail(source, "run.device", f"not a torch device: {_short(device)}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise _fail(source, "run.device", f"{device!r}: no CUDA device is available here")
-    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise _fail(source, "run.device", f"{device!r}: only {torch.cuda.device_count()} CUDA device(s)")
-    if dev.type not in ("cpu", "cuda"):
-        raise _fail(source, "run.device", f"{device!r}: torch_nnosc runs on 'cpu' or 'cuda'")
+    check_device(device, f"{source}: run.device", error=ConfigError)
