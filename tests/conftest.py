@@ -21,7 +21,7 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent  # the checkout: pyproject.toml, configs/, torch_nnosc/
 DATA = REPO / "tests" / "data"
-ROBOTS = ("puma560", "ur5e", "panda")  # the embedded robots: 6, 6 and 7 joints
+ROBOTS = ("puma560", "ur5e", "panda", "fr3")  # the embedded robots: 6, 6, 7 and 7 joints
 
 _CACHE_ENV = "TORCH_NNOSC_CACHE"
 _saved_cache: list[str | None] = []

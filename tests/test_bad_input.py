@@ -307,6 +307,55 @@ CLI_ROWS = {
         ("{ckptdir}/last.pt", "plant_rng"),
         ckpt=_set(plant_rng={"bit_generator": "PCG64", "state": {"state": "x", "inc": "y"}}),
     ),
+    # nnosc run / replay: refused before connecting to any robot
+    "run-bad-url": Cli(
+        ("run", "--checkpoint", "{good}/last.pt", "--connect", "tcp://x", "--out", "{tmp}/o"), ("unknown scheme",)
+    ),
+    "run-other-arm-than-the-franka": Cli(
+        ("run", "--checkpoint", "{good}/last.pt", "--connect", "franka://127.0.0.1", "--out", "{tmp}/o"),
+        ("holds a controller for puma560", "fr3"),
+    ),
+    "run-bad-safety-key": Cli(
+        (
+            "run",
+            "--checkpoint",
+            "{good}/last.pt",
+            "--connect",
+            "sim://",
+            "--out",
+            "{tmp}/o",
+            "--set",
+            "safety.deadline=-1",
+        ),
+        ("safety.deadline",),
+    ),
+    "run-seconds-nan": Cli(
+        ("run", "--checkpoint", "{good}/last.pt", "--connect", "sim://", "--out", "{tmp}/o", "--seconds", "nan"),
+        ("--seconds",),
+    ),
+    "run-checkpoint-truncated": Cli(
+        ("run", "--checkpoint", "{ckpt}", "--connect", "sim://", "--out", "{tmp}/o"),
+        ("{ckpt}", "truncated or corrupt"),
+        raw=lambda b: b[:100],
+    ),
+    "run-record-is-the-checkpoint": Cli(
+        (
+            "run",
+            "--checkpoint",
+            "{good}/last.pt",
+            "--connect",
+            "sim://",
+            "--out",
+            "{tmp}/o",
+            "--record",
+            "{good}/last.pt",
+        ),
+        ("recording", "--checkpoint"),
+    ),
+    "replay-not-a-recording": Cli(("replay", "{file}", "--checkpoint", "{good}/last.pt"), ("{file}",)),
+    "replay-missing-recording": Cli(
+        ("replay", "{tmp}/none.arrows", "--checkpoint", "{good}/last.pt"), ("none.arrows",)
+    ),
     "resume-truncated": Cli(
         ("train", "--resume", "--out", "{ckptdir}", "--quiet", "--set", "warmup.passes=2"),
         ("{ckptdir}/last.pt", "truncated or corrupt"),

@@ -20,7 +20,7 @@ REPO = PACKAGE.parent
 
 # low (0) to high; a module may import its own layer or a lower one, never a higher one.
 # "base" is the package's own top-level modules; every other layer is the subpackage of that name.
-LAYERS = ["base", "model", "compiled", "control", "sim", "workflow", "cli"]
+LAYERS = ["base", "model", "compiled", "control", "sim", "hardware", "workflow", "cli"]
 LAYER_INDEX = {name: i for i, name in enumerate(LAYERS)}
 # the top-level modules, each placed by name (a new one must be placed here)
 TOP_LEVEL = {
@@ -200,7 +200,7 @@ def test_the_graph_reader_sees_every_import_form(tmp_path):
 def test_the_layer_map_places_top_level_modules_by_name_and_the_rest_by_folder():
     assert layer_of("errors") == "base" and layer_of("__main__") == "cli"
     assert layer_of("model.robot") == "model" and layer_of("sim") == "sim" and layer_of("cli") == "cli"
-    assert layer_of("a_new_module") is None and layer_of("hardware.arm") is None
+    assert layer_of("a_new_module") is None and layer_of("hardware.arm") == "hardware"
 
 
 def test_every_module_has_a_layer(graph):
@@ -387,7 +387,7 @@ def test_a_built_wheel_ships_py_typed_the_assets_and_the_presets(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for path in (src / "torch_nnosc").rglob("*.py"):
         assert path.relative_to(src).as_posix() in names
-    for robot in ("puma560", "ur5e", "panda"):
+    for robot in ("puma560", "ur5e", "panda", "fr3"):
         assert f"torch_nnosc/model/assets/{robot}.xml" in names
         for preset in ("nn_observer", "nn_filtered", "lagrangian"):
             assert f"torch_nnosc/configs/{robot}/{preset}.yaml" in names

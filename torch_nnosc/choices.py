@@ -31,7 +31,7 @@ FilterOrder = Literal[1, 2, 3]
 InitMode = Literal["zero", "random"]
 DType = Literal["float32", "float64"]
 StabilityPolicy = Literal["raise", "warn", "ignore"]
-EmbeddedRobot = Literal["puma560", "ur5e", "panda"]
+EmbeddedRobot = Literal["puma560", "ur5e", "panda", "fr3"]
 
 
 _T = TypeVar("_T")

@@ -24,6 +24,8 @@ __all__ = [
     "TuneError",
     "NativeLibraryError",
     "DeviceError",
+    "RobotError",
+    "SafetyTrip",
 ]
 
 
@@ -86,3 +88,20 @@ class NativeLibraryError(NNOSCError, RuntimeError):
 
 class DeviceError(NNOSCError, ValueError):
     """A device this build or machine does not have (CUDA on a CPU build), or one the package does not run on."""
+
+
+class RobotError(NNOSCError, RuntimeError):
+    """The robot cannot be reached, refused a command, or stopped on its own (connection lost, a
+    reflex, an emergency stop); the message says which and what the robot reported."""
+
+
+class SafetyTrip(NNOSCError, RuntimeError):
+    """A safety rule tripped during an online run: the robot got its fallback and was stopped.
+
+    ``rule``: the rule's name (``"deadline"``, ``"joint_limit"``, ...); ``tick``: the control tick
+    (from 0) it tripped on; ``values``: what it saw (per rule, plain numbers).
+    """
+
+    def __init__(self, message: str, rule: str = "", tick: int = -1, values: dict | None = None):
+        super().__init__(message)
+        self.rule, self.tick, self.values = rule, tick, dict(values or {})

@@ -75,6 +75,7 @@ plant:
   noise_std: 0.0               # [rad] Gaussian measurement noise before quantisation
   payload_mass: 0.0            # [kg] at the tool; the controllers are not told
   payload_at: 0.0              # [s] time of each run at which the payload is picked up
+  gravity_compensated: null    # the arm adds g(q) itself, as a Franka does (null: the robot's own fact)
   seed: 0                      # measurement-noise generator
   threads: null                # MuJoCo batch threads (null: 1 below 64 robots, else all CPUs)
 
@@ -118,3 +119,35 @@ identify:                      # nnosc identify: logged runs, then a least-squar
   tau_init_scale: 0.5          # new V_τ's random nodes ~ N(0, s²)
   sign_gain: 80.0              # V_τ: one sigmoid of each q̂̇_j with this gain (a smooth Coulomb sign)
   seed: 0                      # generator of the new V's
+
+safety:                        # nnosc run: the safety layer between controller and robot (docs/online.md)
+  torque_margin: 1.0           # clamp at the robot's torque limits x margin
+  torque_rate_limit: null      # [N m/s] per joint (null: off; a Franka allows about 1000)
+  joint_band: 0.1              # [rad] soft repulsion zone inside each joint limit
+  joint_band_stiffness: 20.0   # [N m/rad] of the repulsion, times the depth into the band
+  joint_trip: 0.01             # [rad] trip this close to a joint limit
+  joint_velocity_limit: 2.0    # [rad/s] trip above (null: off)
+  velocity_cutoff_hz: 50.0     # low-pass of the velocity guard's backward difference
+  workspace_min: null          # [m] Cartesian box of the tool (null: the planned path's box
+  workspace_max: null          #     grown by workspace_margin)
+  workspace_margin: 0.1        # [m]
+  tracking_error_limit: 0.05   # [m] trip above ‖p_d − p‖ (null: off)
+  deadline: 0.02               # [s] trip on one period longer than this (null: off)
+  late_factor: 1.5             # a period over late_factor x nominal is late ...
+  late_ticks: 10               # ... and this many late in a row trip
+  fallback_seconds: 0.5        # [s] of fallback after a trip, then stop
+  hold_stiffness: 50.0         # [N m/rad] the damped hold of a robot without gravity compensation
+  hold_damping: 5.0            # [N m s/rad]
+
+online:                        # nnosc run: the bring-up and the measured part
+  seconds: 60.0                # tracking time [s] (--seconds)
+  hold_seconds: 0.5            # hold the measured pose first (and at the end)
+  move_speed: 0.05             # [m/s] average speed of the move to the trajectory's start
+  move_angular_speed: 0.25     # [rad/s] average
+  min_move_seconds: 1.0
+  stop_seconds: 1.0            # ramp-down of the velocity at the end or on Ctrl-C
+  measure_seconds: 20.0        # metrics over the last seconds of the tracking
+  realtime: true               # sim:// paced to the wall clock (sim://?realtime=0 overrides)
+  cpu: null                    # pin the loop's thread to this CPU (null: any)
+  priority: null               # SCHED_FIFO priority 1-99 of the loop's thread (null: the normal scheduler)
+  spin_us: 150.0               # busy-wait until this long [µs] before the next tick is due (null: sleep in read)

@@ -24,7 +24,7 @@ from torch_nnosc.model.robot import (
 )
 
 SHARED = REPO.parent / "shared" / "reference" / "puma560_reference.json"  # beside the checkout
-N_DOF = {"puma560": 6, "ur5e": 6, "panda": 7}
+N_DOF = {"puma560": 6, "ur5e": 6, "panda": 7, "fr3": 7}
 
 
 # --- the embedded robots against MuJoCo ------------------------------------------------------------
@@ -120,7 +120,8 @@ def test_torque_limits_and_home_keyframe_come_from_the_model(arm):
     np.testing.assert_array_equal(home, m.key("home").qpos)
     lo, hi = robot.joint_limits.T
     assert np.all(home >= lo) and np.all(home <= hi)
-    assert robot.timestep == m.opt.timestep == 0.0005
+    # franky-sim's FR3 steps 1 ms with implicitfast, and so does its model here; the others 0.5 ms
+    assert robot.timestep == m.opt.timestep == (0.001 if robot.name == "fr3" else 0.0005)
 
 
 def test_description_arrays_are_read_only():
@@ -343,6 +344,7 @@ def test_fact_names_are_the_documented_ones():
         "gear_ratio",
         "encoder_counts_per_motor_rev",
         "encoder_resolution",
+        "gravity_compensated",
     }
 
 

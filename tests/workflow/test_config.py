@@ -49,13 +49,13 @@ def test_observer_preset_lists_every_key_and_equals_the_defaults():
 
 
 def test_every_robot_has_the_three_presets():
-    assert set(ROBOTS) == {"puma560", "ur5e", "panda"} and set(PRESETS) == set(CLASSES)
+    assert set(ROBOTS) == {"puma560", "ur5e", "panda", "fr3"} and set(PRESETS) == set(CLASSES)
     assert {p.parent.name + "/" + p.stem for p in CONFIGS.glob("*/*.yaml")} == {
         f"{r}/{n}" for r in ROBOTS for n in PRESETS
     }
 
 
-@pytest.mark.parametrize("robot", ["puma560", "ur5e", "panda"])
+@pytest.mark.parametrize("robot", ["puma560", "ur5e", "panda", "fr3"])
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_of_every_robot_loads(name, robot):
     """From the repository file, by name with robot=, as "robot/name", and from the installed

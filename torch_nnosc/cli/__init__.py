@@ -725,12 +725,13 @@ def _parser() -> argparse.ArgumentParser:
         prog="nnosc",
         description="NN adaptive operational-space control of a simulated arm "
         "(Soewandito, Oetomo & Ang 2010): PUMA 560, UR5e, Panda or your own MJCF/URDF.",
-        epilog="exit status: 0 ok, 1 a run diverged, 2 bad input, 3 internal error (a bug), 130 interrupted",
+        epilog="exit status: 0 ok, 1 a run diverged (replay: torques differ), 2 bad input, 3 internal error (a bug), "
+        "4 a safety rule tripped (run), 5 the robot was lost or refused (run), 130 interrupted",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     common = _common_options()
-    for add in (_add_train, _add_eval, _add_identify, _add_compare, _add_tune):
+    for add in (_add_train, _add_eval, _add_identify, _add_compare, _add_tune, _add_run, _add_replay):
         add(sub, common)
 
     doc = sub.add_parser(
@@ -786,6 +787,50 @@ def _add_eval(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None
     )
     e.add_argument("--json", help="also write the metrics to this JSON file")
     e.set_defaults(func=cmd_eval)
+
+
+def _add_run(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc run``: a checkpoint's controller on a robot, through the safety layer, recorded."""
+    r = sub.add_parser(
+        "run",
+        parents=[common],
+        help="run a checkpoint's controller on a robot (franka://HOST or sim://), safety layer on, recorded",
+        description="Connect to the robot, hold the measured pose, move smoothly to the trajectory's start, track "
+        "it for --seconds, ramp down to a hold (also on Ctrl-C). Every command passes the safety layer (safety.* "
+        "keys); every tick is recorded. Exit status 4: a safety rule tripped; 5: the robot was lost.",
+    )
+    r.add_argument("--checkpoint", required=True, help="a checkpoint written by nnosc train")
+    r.add_argument("--connect", required=True, metavar="URL", help="franka://HOST, or sim:// (the simulated arm)")
+    r.add_argument("--seconds", type=float, help="tracking time [s] (default: online.seconds, 60)")
+    r.add_argument("--out", help="output folder (default: <checkpoint folder>/online-<UTC time>)")
+    r.add_argument("--record", help="the recording's path (default: <out>/recording.arrows)")
+    r.add_argument("--no-adapt", action="store_true", help="freeze the weights (no online adaptation)")
+    r.set_defaults(func=cmd_run)
+
+
+def _add_replay(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
+    """``nnosc replay``: the controller re-run on a recording."""
+    r = sub.add_parser(
+        "replay",
+        parents=[common],
+        help="re-run a checkpoint's controller on a recording; the largest torque difference (0: exact)",
+    )
+    r.add_argument("file", help="a recording written by nnosc run")
+    r.add_argument("--checkpoint", required=True, help="the checkpoint the recording was made with")
+    r.add_argument("--out", help="folder for the replay's figure")
+    r.set_defaults(func=cmd_replay)
+
+
+def cmd_run(args) -> int:
+    from torch_nnosc.cli.online import cmd_run as run
+
+    return run(args)
+
+
+def cmd_replay(args) -> int:
+    from torch_nnosc.cli.online import cmd_replay as run
+
+    return run(args)
 
 
 def _add_identify(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None:
@@ -899,7 +944,7 @@ def _configure_logging(verbose: bool) -> None:
     root.propagate = False
 
 
-_STARTUP_COMMANDS = ("train", "eval", "identify", "compare", "tune")
+_STARTUP_COMMANDS = ("train", "eval", "identify", "compare", "tune", "run", "replay")
 
 
 class _Interrupts:

@@ -107,6 +107,7 @@ class _Static:
     task_velocity_scale: float = 0.25
     joint_velocity_scale: float = 0.5
     bound_mode: BoundMode = "stop"
+    gravity: bool = True  # the model-based step adds g(q) (False where the robot adds it itself)
 
 
 # --- the step functions (pure) --------------------------------------------------------------------
@@ -268,7 +269,7 @@ def _lagrangian_step(kin: Kinematics, dyn: RigidBodyDynamics, c: _Static, q, pd,
     J_inv, sigma = jacobian_inverse_tensor(J, 0.0)
     if not c.redundant:  # τ = M J⁻¹ (a* − J̇ q̂̇) + B q̂̇ + g, the joint form of Jᵀ F (Jᵀ J⁻ᵀ = I)
         qdd = (J_inv @ (a_star - Jdot_qd).unsqueeze(-1)).squeeze(-1)
-        tau = dyn.rnea_tensor(q, qd, qdd, gravity=True)
+        tau = dyn.rnea_tensor(q, qd, qdd, gravity=c.gravity)
     else:  # τ = Jᵀ Mx (a* − J̇ q̇) + B q̇ + g + (I − Jᵀ J̄ᵀ) τ₀
         M = dyn.mass_matrix_tensor(q)
         M_inv_JT = spd_inverse(M) @ J.transpose(-1, -2)
@@ -278,7 +279,7 @@ def _lagrangian_step(kin: Kinematics, dyn: RigidBodyDynamics, c: _Static, q, pd,
         J_bar_T = Mx @ M_inv_JT.transpose(-1, -2)  # J̄ᵀ = Mx J M⁻¹
         tau = (
             (J.transpose(-1, -2) @ F.unsqueeze(-1)).squeeze(-1)
-            + dyn.rnea_tensor(q, qd, torch.zeros_like(q))
+            + dyn.rnea_tensor(q, qd, torch.zeros_like(q), gravity=c.gravity)
             + tau0
             - (J.transpose(-1, -2) @ (J_bar_T @ tau0.unsqueeze(-1))).squeeze(-1)
         )
@@ -585,6 +586,23 @@ class TaskSpaceController(nn.Module):
         return dict(views)
 
     @property
+    def last_packed(self) -> torch.Tensor | None:
+        """The signals of the last call that did not raise as one ``(B, S)`` tensor, columns in
+        :meth:`signal_shapes` order (:meth:`signal_columns` finds one), or None before the first
+        call: no views built, for a loop that reads one signal every tick."""
+        return self._last_packed
+
+    def signal_columns(self, name: str) -> slice:
+        """The columns of signal ``name`` (flattened) in :attr:`last_packed`."""
+        start = 0
+        for signal, shape in self.signal_shapes():
+            width = math.prod(shape)
+            if signal == name:
+                return slice(start, start + width)
+            start += width
+        raise KeyError(f"{type(self).__name__} has no signal {name!r} (signals: {', '.join(self.SIGNALS)})")
+
+    @property
     def compiled(self) -> bool:
         """Whether calls run a compiled kernel (false when eager, or after an automatic fallback)."""
         return self._kernel().compiled
@@ -668,6 +686,22 @@ class TaskSpaceController(nn.Module):
         self.__dict__["_last_packed"] = packed
         self.__dict__["_last_views"] = None
         return tau
+
+    def prepare(self, q_measured: TensorLike, target: TaskTarget) -> None:
+        """Build the step for inputs like these (compile it, or load it from the cache) without
+        changing any state: one call whose effects are undone. A real-time loop calls it before
+        its first tick, so no tick waits for a compiler."""
+        saved = {name: t.clone() for name, t in self.state_dict().items()}
+        events = self.held_events
+        try:
+            self.forward(q_measured, target)
+        except NNOSCError:
+            pass  # a refused call still built the step
+        finally:
+            self.load_state_dict(saved)
+            self.__dict__["held_events"] = events
+            self.__dict__["_last_packed"] = None
+            self.__dict__["_last_views"] = None
 
     def _raise_for(self, flags: torch.Tensor, q: torch.Tensor, target: TaskTarget) -> None:
         """Raise the error of the first kind of flag set; ``exc.rows`` lists the batch rows concerned."""
@@ -1003,6 +1037,8 @@ class LagrangianController(TaskSpaceController):
     ``ẋ = J q̂̇`` from filtered backward differences. For n = 6 it is evaluated in the
     algebraically equal joint form ``τ = M J⁻¹ (a* − J̇ q̂̇) + B q̂̇ + g`` (``Jᵀ J⁻ᵀ = I``); for a
     redundant arm as ``τ = Jᵀ Mx (a* − J̇ q̂̇) + B q̂̇ + g + (I − Jᵀ J̄ᵀ) τ₀`` (module docstring).
+    On a robot that adds gravity itself (``robot.gravity_compensated``, a Franka) the ``g`` term is
+    dropped.
     """
 
     CONTROLLER_TYPE = "lagrangian"
@@ -1057,6 +1093,7 @@ class LagrangianController(TaskSpaceController):
             min_singular_value=self.min_singular_value,
             damping=0.0,
             redundant=self.robot.is_redundant,
+            gravity=not self.robot.gravity_compensated,
         )
 
     def _step_module(self, static: _Static) -> _StepModule:

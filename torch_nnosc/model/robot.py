@@ -29,6 +29,8 @@ name                           meaning                                       def
 ``gear_ratio``                 G (informational; sets the encoder below)     1
 ``encoder_counts_per_motor_rev`` counts per motor revolution                 —
 ``encoder_resolution``         one encoder count at the joint [rad]          2π / 2²⁰
+``gravity_compensated``        one value: 1 where the robot adds gravity     0
+                               itself (a Franka), so a controller must not
 =============================  ============================================  ===================
 
 Viscous friction is the joint ``damping``; the rotor inertia is the joint ``armature``.
@@ -71,6 +73,7 @@ FACT_NAMES = (
     "gear_ratio",
     "encoder_counts_per_motor_rev",
     "encoder_resolution",
+    "gravity_compensated",
 )
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 _JOINT_TYPES = {
@@ -124,6 +127,7 @@ class RobotDescription:
     gear_ratio: np.ndarray  # (n,)
     encoder_resolution: np.ndarray  # (n,) [rad], one encoder count at the joint
     keyframes: dict[str, np.ndarray] = field(default_factory=dict)
+    gravity_compensated: bool = False  # the robot adds g(q) to every command itself (a Franka does)
     fact_sources: dict[str, str] = field(default_factory=dict)  # fact -> "model", "sidecar" or "default"
 
     @property
@@ -351,6 +355,7 @@ def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -
     ee_quat = np.zeros(4)
     mujoco.mju_mat2Quat(ee_quat, ee_R.flatten())
     facts, sources = _facts(mjm, path, n)
+    gravity_compensated = bool(facts.pop("gravity_compensated")[0])
     return RobotDescription(
         name=name,
         path=path,
@@ -363,6 +368,7 @@ def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -
         torque_limit=_readonly(_torque_limits(mjm, path, chain)),
         keyframes={_name(mjm, mujoco.mjtObj.mjOBJ_KEY, k): _readonly(mjm.key_qpos[k]) for k in range(mjm.nkey)},
         fact_sources=sources,
+        gravity_compensated=gravity_compensated,
         **facts,
     )
 
@@ -501,6 +507,13 @@ def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict[str, np.ndarra
             except (TypeError, ValueError):
                 raise ModelFileError(f"{sidecar}: {name} must be a list of numbers") from None
     for name, (values, source) in found.items():
+        if name == "gravity_compensated":
+            if values.shape != (1,) or values[0] not in (0.0, 1.0):
+                raise ModelFileError(
+                    f"{path}: robot fact 'gravity_compensated' ({source}) must be one value, 0 or 1, "
+                    f"got {values.tolist()}"
+                )
+            continue
         if values.shape != (n,) or not np.all(np.isfinite(values)):
             raise ModelFileError(
                 f"{path}: robot fact {name!r} ({source}) needs {n} finite numbers, got {values.tolist()}"
@@ -532,4 +545,7 @@ def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict[str, np.ndarra
         out["encoder_resolution"], sources["encoder_resolution"] = fact(
             "encoder_resolution", DEFAULT_ENCODER_RESOLUTION
         )
+    out["gravity_compensated"], sources["gravity_compensated"] = found.get(
+        "gravity_compensated", (np.zeros(1), "default")
+    )
     return {k: _readonly(v) for k, v in out.items()}, sources

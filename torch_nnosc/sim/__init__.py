@@ -1,4 +1,4 @@
 """The simulated arm (MuJoCo), the only plant this package steps; its C friction helper.
 
-A hardware interface will live beside this subpackage, behind the same ``read``/``write`` shape.
+The robot interface (:mod:`torch_nnosc.hardware`) puts it behind ``read``/``write`` as ``sim://``.
 """

@@ -261,6 +261,9 @@ class Plant:
         payload_mass: ``[kg]`` point-like mass at the tool, unknown to the controllers.
         payload_at: ``[s]`` time of each run at which the payload is picked up (0: from the start).
         payload_offset: ``(3,) [m]`` its position in the tool frame.
+        gravity_compensated: the arm adds its own gravity torque ``g(q)`` to every command, as a
+            Franka does (MuJoCo's body ``gravcomp``; not for the payload, which a robot does not
+            know of); default the robot's ``gravity_compensated`` fact.
         seed: seed of the measurement-noise generator.
         nthread: MuJoCo batch threads (0: all CPUs; default: 1 for B < 64, else all).
         friction_backend: ``"auto"`` (the C callback where it builds), ``"c"`` or ``"numpy"``.
@@ -281,6 +284,7 @@ class Plant:
         payload_mass: float = 0.0,
         payload_at: float = 0.0,
         payload_offset: ArrayLike = (0.0, 0.0, 0.05),
+        gravity_compensated: bool | None = None,
         seed: int | None = 0,
         nthread: int | None = None,
         friction_backend: str = "auto",
@@ -312,6 +316,11 @@ class Plant:
             raise ConfigError(f"friction_backend must be 'auto', 'c' or 'numpy', got {friction_backend!r}")
 
         self.friction = check_bool(friction, "friction")
+        self.gravity_compensated = (
+            self.robot.gravity_compensated
+            if gravity_compensated is None
+            else check_bool(gravity_compensated, "gravity_compensated")
+        )
         use_c = friction_backend != "numpy" and self.friction and friction_callback_available()
         if friction_backend == "c" and self.friction and not use_c:
             raise ConfigError("friction_backend 'c': the C friction callback could not be built here")
@@ -375,9 +384,13 @@ class Plant:
                 ctrllimited=True,
                 ctrlrange=[-float(limit), float(limit)],
             )
-        if not self.friction:
+        if self.gravity_compensated:  # before the payload is added: the robot does not know of it
+            for body in spec.bodies:
+                body.gravcomp = 1.0
+        if not self.friction:  # also MuJoCo's own dry friction (frictionloss), which a model may carry
             for joint in spec.joints:
                 joint.damping = np.zeros_like(np.asarray(joint.damping, dtype=np.float64))
+                joint.frictionloss = 0.0
         if c_friction:
             data = np.concatenate(
                 [[self.friction_smoothing], r.coulomb_pos, r.coulomb_neg, r.stiction, r.stribeck_decay]

@@ -43,7 +43,7 @@ from torch_nnosc.model.robot import EMBEDDED_ROBOTS
 from torch_nnosc.workflow.build import build_controller
 from torch_nnosc.workflow.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 
-__all__ = ["LoadedController", "save_checkpoint", "load_checkpoint", "load_controller", "load_weights_"]
+__all__ = ["LoadedController", "save_checkpoint", "load_checkpoint", "load_controller", "load_weights_", "file_sha256"]
 
 FORMAT = "torch_nnosc.checkpoint"  # the file format's name (0.1.0 on), not a module path
 FORMAT_VERSION = 2
@@ -100,8 +100,12 @@ def save_checkpoint(
 _EMBED_BELOW_BYTES = 4 * 2**20  # a model file up to this size travels inside the checkpoint
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes, in hex (a checkpoint's identity in a recording)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+_digest = file_sha256
 
 
 def model_record(model: str) -> dict | None:

@@ -65,6 +65,7 @@ from torch_nnosc.control.specs import (
     stability_products,
 )
 from torch_nnosc.errors import ConfigError, StabilityError
+from torch_nnosc.hardware.safety import SafetySpec
 
 __all__ = [
     "PerRobot",
@@ -249,6 +250,7 @@ class PlantConfig:
     noise_std: float = 0.0
     payload_mass: float = 0.0
     payload_at: float = 0.0
+    gravity_compensated: bool | None = None  # the arm adds g(q) itself (None: the robot's own fact)
     seed: int = 0
     threads: int | None = None  # MuJoCo batch threads (None: 1 below 64 robots, else all CPUs)
 
@@ -329,6 +331,50 @@ class IdentifyConfig:
 
 
 @dataclass
+class SafetyConfig:
+    """The safety layer of an online run (:class:`~torch_nnosc.hardware.safety.SafetySpec`, same
+    keys; ``null`` turns a rule off): torque clamp and rate limit, joint band, velocity guard,
+    workspace box, tracking error, deadline watchdog, fallback."""
+
+    torque_margin: float = 1.0
+    torque_rate_limit: float | None = None  # [N m/s]; a Franka's preset: 1000
+    joint_band: float = 0.1  # [rad]
+    joint_band_stiffness: float = 20.0  # [N m/rad]
+    joint_trip: float = 0.01  # [rad]
+    joint_velocity_limit: float | None = 2.0  # [rad/s]
+    velocity_cutoff_hz: float = 50.0
+    workspace_min: list[float] | None = None  # [m]; null: the planned path's box grown by workspace_margin
+    workspace_max: list[float] | None = None
+    workspace_margin: float = 0.1  # [m]
+    tracking_error_limit: float | None = 0.05  # [m]
+    deadline: float | None = 0.02  # [s]
+    late_factor: float = 1.5
+    late_ticks: int = 10
+    fallback_seconds: float = 0.5  # [s]
+    hold_stiffness: float = 50.0  # [N m/rad]
+    hold_damping: float = 5.0  # [N m s/rad]
+
+
+@dataclass
+class OnlineConfig:
+    """``nnosc run``: how long to track, the bring-up's hold, move and ramp-down, the seconds the
+    metrics cover (the last of the tracking), whether ``sim://`` runs paced to the wall clock, and
+    the loop thread's CPU and SCHED_FIFO priority."""
+
+    seconds: float = 60.0
+    hold_seconds: float = 0.5
+    move_speed: float = 0.05  # [m/s] average
+    move_angular_speed: float = 0.25  # [rad/s] average
+    min_move_seconds: float = 1.0
+    stop_seconds: float = 1.0
+    measure_seconds: float = 20.0
+    realtime: bool = True
+    cpu: int | None = None  # pin the loop's thread to this CPU (null: any)
+    priority: int | None = None  # SCHED_FIFO priority 1-99 of the loop's thread (null: the normal scheduler)
+    spin_us: float | None = 150.0  # busy-wait until this long before the next tick is due (null: sleep in read)
+
+
+@dataclass
 class ExperimentConfig:
     """One experiment: a robot, a controller with its networks, the plant, the trajectory and the warm-up."""
 
@@ -342,6 +388,8 @@ class ExperimentConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     run: RunConfig = field(default_factory=RunConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
 
     def validate(self, source: str = "<config>") -> ExperimentConfig:
         _validate(self, source)
@@ -373,6 +421,14 @@ class ExperimentConfig:
     def lagrangian_gains(self) -> LagrangianGains:
         assert isinstance(self.controller, LagrangianControllerConfig)
         return self._spec(self.controller, LagrangianGains, "controller", width=6)
+
+    def safety_spec(self) -> SafetySpec:
+        """The ``safety`` section as the safety layer's spec (same keys)."""
+        values = {f.name: getattr(self.safety, f.name) for f in dataclasses.fields(SafetyConfig)}
+        for key in ("workspace_min", "workspace_max"):
+            if values[key] is not None:
+                values[key] = tuple(values[key])
+        return SafetySpec(**values)
 
     def controller_specs(self) -> dict[str, Any]:
         """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``,
@@ -502,9 +558,10 @@ def _convert(value: Any, tp, key: str, source: str, default: Any = None):
                 or (typing.get_origin(arg) is list and isinstance(value, list))
                 or (arg in (float, int) and isinstance(value, (int, float)) and not isinstance(value, bool))
                 or (arg is str and isinstance(value, str))
+                or (arg is bool and isinstance(value, bool))
             ):
                 return _convert(value, arg, key, source, default)
-        names = {float: "a number", int: "an integer", str: "a string"}
+        names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
         wanted = " or ".join(names.get(a, "a list" if typing.get_origin(a) is list else "a mapping") for a in kinds)
         raise _fail(source, key, f"expected {wanted}, got {type(value).__name__} {_short(value)}{_text_hint(value)}")
     if origin is list:
@@ -789,6 +846,7 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     _validate_run(source, cfg.logging, cfg.run)
     _validate_size(source, cfg)
     _validate_stability(source, cfg)
+    _validate_online(source, cfg)
 
 
 def _validate_controller(source: str, c: ControllerConfig, period: float) -> None:
@@ -899,6 +957,25 @@ def _validate_identify(source: str, ident: IdentifyConfig, period: float) -> Non
         raise _fail(source, "identify.cutoff_hz", f"must be below the Nyquist frequency {0.5 / period:g} Hz")
     _at_least(source, "identify.decimate", ident.decimate, 1, 10_000)
     _at_least(source, "identify.seed", ident.seed, 0)
+
+
+def _validate_online(source: str, cfg: ExperimentConfig) -> None:
+    """The safety section builds its spec (whose checks name the key); the online durations are positive."""
+    try:
+        cfg.safety_spec()
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    o = cfg.online
+    for key in ("seconds", "move_speed", "move_angular_speed", "measure_seconds"):
+        _positive(source, f"online.{key}", getattr(o, key))
+    for key in ("hold_seconds", "min_move_seconds", "stop_seconds"):
+        _positive(source, f"online.{key}", getattr(o, key), allow_zero=True)
+    if o.cpu is not None:
+        _at_least(source, "online.cpu", o.cpu, 0, 4095)
+    if o.priority is not None:
+        _at_least(source, "online.priority", o.priority, 1, 99)
+    if o.spin_us is not None:
+        _at_least(source, "online.spin_us", o.spin_us, 0.0, 1e6)
 
 
 def _validate_run(source: str, lg: LoggingConfig, r: RunConfig) -> None:
