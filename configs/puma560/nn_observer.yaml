@@ -75,7 +75,6 @@ plant:
   noise_std: 0.0               # [rad] Gaussian measurement noise before quantisation
   payload_mass: 0.0            # [kg] at the tool; the controllers are not told
   payload_at: 0.0              # [s] time of each run at which the payload is picked up
-  gravity_compensated: null    # the arm adds g(q) itself, as a Franka does (null: the robot's own fact)
   seed: 0                      # measurement-noise generator
   threads: null                # MuJoCo batch threads (null: 1 below 64 robots, else all CPUs)
 

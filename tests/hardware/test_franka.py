@@ -185,3 +185,59 @@ def test_bad_arguments_are_config_errors():
             FrankaRobot("127.0.0.1", **kwargs)
     with pytest.raises(ConfigError, match="host"):
         FrankaRobot("")
+
+
+@pytest.mark.slow
+def test_the_server_dies_with_its_parent_even_on_sigkill(tmp_path):
+    """A process that started franky-sim is SIGKILLed (no cleanup runs): the server goes too."""
+    import signal
+    import subprocess
+
+    from torch_nnosc.hardware.franky_sim import available
+
+    ok, why = available()
+    if not ok:
+        pytest.skip(why)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from torch_nnosc.hardware.franky_sim import FrankySim; "
+            f"s = FrankySim.start(log={str(tmp_path / 'server.log')!r}); print(s.proc.pid, flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    server = int(child.stdout.readline())
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/status") as fh:
+                return "State:\tZ" not in fh.read()  # a zombie has died (it waits for a reaper)
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 5.0
+    while alive(server) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive(server)
+
+
+@franka
+@pytest.mark.slow
+def test_a_description_whose_tool_is_not_the_robots_is_refused_at_connect(franky_sim, tmp_path):
+    """The description's tool frame 2 cm off the robot's own O_T_EE (another end effector set in
+    Desk, or another arm): refused before torque control, naming the gap."""
+    from torch_nnosc.hardware.franka import FrankaRobot
+    from torch_nnosc.model.robot import robot_path
+
+    text = robot_path("fr3").read_text()
+    assert '<site name="ee" pos="0 0 0.1034"/>' in text
+    moved = tmp_path / "fr3_long_tool.xml"
+    moved.write_text(text.replace('<site name="ee" pos="0 0 0.1034"/>', '<site name="ee" pos="0 0 0.1234"/>'))
+    with pytest.raises(RobotError, match=r"20\.0 mm from the description's 'ee'"):
+        FrankaRobot(franky_sim, description=load_robot(moved))
+    with FrankaRobot(franky_sim) as robot:  # the embedded model agrees with the robot
+        assert robot.initial_q().shape == (7,)

@@ -15,11 +15,15 @@ import pytest
 from torch_nnosc.cli import main
 from torch_nnosc.hardware.motion import Phase
 from torch_nnosc.hardware.recorder import read_recording
-from torch_nnosc.workflow.online import replay, run_online_checkpoint
+from torch_nnosc.workflow.online import run_online_checkpoint
+from torch_nnosc.workflow.replay import replay
 
 pytestmark = [pytest.mark.franka, pytest.mark.slow]
 # a short bring-up, so each run takes a few seconds of robot time
 SHORT = ["online.hold_seconds=0.5", "online.min_move_seconds=0.5", "online.stop_seconds=0.5"]
+# franky-sim runs free: on a loaded 2-core machine (CI) the server itself can stall for tens of ms,
+# which its clock reports as a long period; the tests that are not about the watchdog widen it
+PATIENT = ["safety.deadline=0.5", "safety.late_ticks=1000"]
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +45,7 @@ def _run(ckpt, host, out, seconds, extra=(), **kwargs):
 
 
 def test_a_5_s_hold_keeps_the_measured_pose(fr3_checkpoint, franky_sim, tmp_path):
-    report = _run(fr3_checkpoint, franky_sim, tmp_path / "hold", 0.1, ["online.hold_seconds=5.0"])
+    report = _run(fr3_checkpoint, franky_sim, tmp_path / "hold", 0.1, ["online.hold_seconds=5.0", *PATIENT])
     r = report.result
     assert r.status == "ok", r.error or r.trip
     hold = r.phase == Phase.HOLD
@@ -54,7 +58,7 @@ def test_a_5_s_hold_keeps_the_measured_pose(fr3_checkpoint, franky_sim, tmp_path
 def test_adaptive_tracking_from_a_simulation_warm_up(fr3_checkpoint, franky_sim, tmp_path):
     """The circle (r = 5 cm, T = 4 s) for 10 s, the rate limit of 1 N m a tick on: within 3 mm over
     the last 4 s, every torque step within the limit, and the replay exact."""
-    report = _run(fr3_checkpoint, franky_sim, tmp_path / "circle", 10.0, ["online.measure_seconds=4.0"])
+    report = _run(fr3_checkpoint, franky_sim, tmp_path / "circle", 10.0, ["online.measure_seconds=4.0", *PATIENT])
     r, m = report.result, report.metrics
     assert r.status == "ok", r.error or r.trip
     assert m["tracking"]["max_mm"] < 3.0, m["tracking"]
@@ -65,10 +69,14 @@ def test_adaptive_tracking_from_a_simulation_warm_up(fr3_checkpoint, franky_sim,
 
 class _Stalling:
     """Wraps a FrankaRobot: before the read of tick ``at``, the client sleeps ``seconds`` (a late client:
-    the server runs on with the last torque, and the period it reports shows the gap)."""
+    the server runs on with the last torque, and the period it reports shows the gap). With
+    ``robot_clock`` the stall is ``seconds`` of the robot's time: franky-sim runs at 0.7-0.9x real
+    time, so the wall-clock sleep is stretched by the real-time factor measured so far."""
 
-    def __init__(self, robot, at: int, seconds: float):
-        self.robot, self.at, self.seconds, self.tick = robot, at, seconds, -1
+    def __init__(self, robot, at: int, seconds: float, robot_clock: bool = False):
+        self.robot, self.at, self.seconds, self.robot_clock = robot, at, seconds, robot_clock
+        self.tick, self.wall0, self.t = -1, 0.0, 0.0
+        self.received: list[np.ndarray] = []  # tau_J_d: the torque command the robot reports it got
 
     def __getattr__(self, name):
         return getattr(self.robot, name)
@@ -76,8 +84,14 @@ class _Stalling:
     def read(self):
         self.tick += 1
         if self.tick == self.at:
-            time.sleep(self.seconds)
-        return self.robot.read()
+            factor = self.t / (time.monotonic() - self.wall0) if self.robot_clock else 1.0
+            time.sleep(self.seconds / min(factor, 1.0))
+        reading = self.robot.read()
+        self.received.append(np.asarray(self.robot.last_state.tau_J_d, dtype=np.float64))
+        if self.tick == 0:
+            self.wall0 = time.monotonic()
+        self.t = reading.t
+        return reading
 
     def __enter__(self):
         return self
@@ -86,15 +100,18 @@ class _Stalling:
         self.robot.close()
 
 
-def _stalled(monkeypatch, at: int, seconds: float):
+def _stalled(monkeypatch, at: int, seconds: float, robot_clock: bool = False) -> list[_Stalling]:
     from torch_nnosc.hardware import connect as connect_module
 
     real = connect_module.connect
+    made: list[_Stalling] = []
 
     def stalling(*args, **kwargs):
-        return _Stalling(real(*args, **kwargs), at, seconds)
+        made.append(_Stalling(real(*args, **kwargs), at, seconds, robot_clock))
+        return made[-1]
 
     monkeypatch.setattr("torch_nnosc.workflow.online.connect", stalling)
+    return made
 
 
 def test_a_5_ms_stall_is_counted_and_a_30_ms_stall_trips_the_watchdog(
@@ -109,7 +126,7 @@ def test_a_5_ms_stall_is_counted_and_a_30_ms_stall_trips_the_watchdog(
     from torch_nnosc.hardware.franky_sim import FrankySim
 
     with FrankySim.start(log=tmp_path / "second.log") as sim:
-        _stalled(monkeypatch, at=700, seconds=0.030)
+        robots = _stalled(monkeypatch, at=700, seconds=0.030, robot_clock=True)
         report = _run(fr3_checkpoint, sim.host, tmp_path / "trip", 0.5)
     r = report.result
     assert r.status == "tripped" and r.trip.rule == "deadline" and r.trip.tick == 700
@@ -121,6 +138,23 @@ def test_a_5_ms_stall_is_counted_and_a_30_ms_stall_trips_the_watchdog(
     np.testing.assert_array_equal(sent[-1], 0.0)
     rec = read_recording(report.recording)
     assert rec.complete and np.isnan(rec.columns["tau_controller"][700:]).all()
+    # what the robot itself reports it received (tau_J_d, float32 on the wire): the same ramp, no jump
+    # the state of tick k carries the last command the server had: that of tick k - 1, or an
+    # earlier one where a command crossed the next state on the wire
+    received = np.array(robots[0].received[1:])
+    sent = r.tau_sent[: len(received)]
+    for lag in range(4):
+        match = np.abs(received[lag:] - sent[: len(sent) - lag]).max(axis=1) < 1e-4
+        if lag == 0:
+            matched = np.r_[match]
+        else:
+            matched[lag:] |= match
+    assert matched[5:].all()  # every command the robot got is one the safety layer sent
+    # the steps it got are the rate limit's, but right after the stall: there a command can be
+    # superseded by the next before the server applies it (two limit steps at once, see docs/online.md)
+    steps = np.abs(np.diff(received[699:], axis=0)).max(axis=1)
+    assert steps[:2].max() <= 2.0 + 1e-4 and steps[2:].max() <= 1.0 + 1e-4
+    assert np.abs(received[-1]).max() < 1e-6
 
 
 def test_the_server_killed_mid_run_exits_5_and_the_recording_replays(fr3_checkpoint, franky_server, tmp_path):
@@ -128,7 +162,7 @@ def test_the_server_killed_mid_run_exits_5_and_the_recording_replays(fr3_checkpo
     cmd = [
         sys.executable, "-c", "import sys; from torch_nnosc.cli import main; sys.exit(main())",
         "run", "--checkpoint", str(fr3_checkpoint), "--connect", f"franka://{franky_server.host}",
-        "--seconds", "30", "--out", str(out), "--quiet", *(f"--set={s}" for s in SHORT),
+        "--seconds", "30", "--out", str(out), "--quiet", *(f"--set={s}" for s in [*SHORT, *PATIENT]),
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 90

@@ -537,7 +537,7 @@ def test_sigint_mid_track_ramps_the_motion_down_and_ends_the_loop(tmp_path):
     assert threading.current_thread() is threading.main_thread()  # the loop's handler needs it
     rate = 250.0  # 4 ms ticks: the 1.5 s ramp-down and hold is 375 ticks
     robot = LoggingRobot(rate_hz=rate, sigint_at=None)
-    plan, _ = _plan(robot, seconds=1.0, radius=0.03, period=0.8, ramp=0.1)
+    plan, _ = _plan(robot, seconds=1.0, radius=0.03, period=0.8, ramp=0.1, stop=1.0, hold=0.5)
     k = plan.track_start + 60  # mid-track, at full speed
     robot.sigint_at = k
     assert plan.phase[k] == Phase.TRACK and np.linalg.norm(plan.xd_dot[k, :3]) > 0.1
@@ -550,7 +550,7 @@ def test_sigint_mid_track_ramps_the_motion_down_and_ends_the_loop(tmp_path):
     first = int(stop[0])
     assert first in (k, k + 1)  # seen on the tick the signal came in (or the next)
     assert np.all(np.diff(stop) == 1) and stop[-1] == result.ticks - 1  # the ramp-down to the end
-    assert result.ticks == first + round(1.5 * rate)  # stop_segment's 1 s ramp and 0.5 s hold, then it ended
+    assert result.ticks == first + round(1.5 * rate)  # the plan's 1 s ramp-down and 0.5 s hold, then it ended
     np.testing.assert_array_equal(cols["p_d"][:first], plan.p[:first])  # the plan until the signal
     assert_targets_continuous(cols, 1.0 / rate)
     np.testing.assert_array_equal(cols["xd_dot"][-round(0.5 * rate) :], 0.0)  # the last targets at rest

@@ -267,3 +267,15 @@ def test_a_stop_from_any_tick_of_a_plan_never_jumps(k):
     assert_no_jump(p, R, v)
     assert_consistent(p, R, v, a, skip_accel=[k - 1, *_boundaries(plan.phase[:k])])
     np.testing.assert_array_equal(v[-500:], 0.0)
+
+
+def test_a_trajectory_that_does_not_start_at_rest_is_refused():
+    """No speed ramp: the move to its start would end in a jump of velocity."""
+    from torch_nnosc.control.trajectory import Circle
+    from torch_nnosc.errors import TrajectoryError
+    from torch_nnosc.hardware.motion import plan_motion
+
+    R = np.eye(3)
+    circle = Circle(np.zeros(3), R, radius=0.05, period=4.0, ramp=0.0)
+    with pytest.raises(TrajectoryError, match="does not start at rest"):
+        plan_motion((np.zeros(3), R), circle, seconds=1.0, rate_hz=1000.0)

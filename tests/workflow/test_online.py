@@ -17,7 +17,8 @@ from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_controller
 from torch_nnosc.workflow.checkpoint import save_checkpoint
 from torch_nnosc.workflow.config import load_config
-from torch_nnosc.workflow.online import replay, run_online_checkpoint
+from torch_nnosc.workflow.online import run_online_checkpoint
+from torch_nnosc.workflow.replay import replay
 
 # the eager step is slower than half a period: the latency warning is expected here
 pytestmark = pytest.mark.filterwarnings("ignore:the loop's p99.9:RuntimeWarning")
@@ -95,10 +96,18 @@ def test_a_checkpoint_of_another_arm_is_refused_before_connecting(ckpt, tmp_path
     assert not (tmp_path / "o").exists()
 
 
-def test_a_franka_checkpoint_trained_without_gravity_compensation_is_refused(tmp_path, monkeypatch):
-    path = _checkpoint(tmp_path / "fr3.pt", robot="fr3", extra=["plant.gravity_compensated=false"])
+def test_a_franka_checkpoint_of_a_model_without_gravity_compensation_is_refused(tmp_path, monkeypatch):
+    """The fr3's kinematics, but a model that does not say the robot adds gravity: its controller
+    would add gravity on top of the Franka's own."""
+    from torch_nnosc.model.robot import robot_path
+
+    text = robot_path("fr3").read_text()
+    assert '<numeric name="gravity_compensated" data="1"/>' in text
+    model = tmp_path / "fr3_plain.xml"
+    model.write_text(text.replace('<numeric name="gravity_compensated" data="1"/>', ""))
+    path = _checkpoint(tmp_path / "fr3.pt", robot=str(model))
     monkeypatch.setattr("torch_nnosc.workflow.online.connect", lambda *a, **k: pytest.fail("connected"))
-    with pytest.raises(CheckpointError, match="gravity"):
+    with pytest.raises(CheckpointError, match="does not add gravity itself.*adds gravity itself"):
         run_online_checkpoint(path, "franka://127.0.0.1", out_dir=tmp_path / "o", overrides=SHORT)
 
 
@@ -176,17 +185,78 @@ def test_a_cpu_the_process_may_not_use_is_refused_before_the_first_tick(ckpt, tm
         )
 
 
-def test_the_loop_pinned_and_spinning_gives_the_same_torques(run, ckpt, tmp_path):
-    """Pinning the loop to a CPU and busy-waiting change when it computes, not what."""
+@pytest.mark.slow
+def test_the_loop_pinned_paced_and_spinning_gives_the_same_torques(ckpt, tmp_path):
+    """The compiled step, stepped freely, then pinned to a CPU, paced to the wall clock and
+    busy-waiting between ticks: that changes when the loop computes, not what; the paced ticks
+    come a period apart in wall time."""
     import os
+    import time
 
-    cpu = min(os.sched_getaffinity(0))
-    pinned = run_online_checkpoint(
-        ckpt,
-        "sim://",
-        seconds=0.3,
-        out_dir=tmp_path / "p",
-        overrides=[*SHORT, f"online.cpu={cpu}", "online.spin_us=null"],
-    )
-    np.testing.assert_array_equal(pinned.result.tau_sent, run.result.tau_sent)
-    assert os.sched_getaffinity(0) != {cpu} or len(os.sched_getaffinity(0)) == 1  # undone after the loop
+    compiled = [*SHORT, "controller.compile=true"]
+    free = run_online_checkpoint(ckpt, "sim://", seconds=0.5, out_dir=tmp_path / "f", overrides=compiled)
+    cpu, before = min(os.sched_getaffinity(0)), os.sched_getaffinity(0)
+    sets = [*compiled, "online.realtime=true", f"online.cpu={cpu}", "online.spin_us=300"]
+    t0 = time.monotonic()
+    paced = run_online_checkpoint(ckpt, "sim://", seconds=0.5, out_dir=tmp_path / "p", overrides=sets)
+    wall = time.monotonic() - t0
+    np.testing.assert_array_equal(paced.result.tau_sent, free.result.tau_sent)
+    assert np.median(paced.result.compute["busy"]) < 1e-3  # the work of a tick, the wait excluded
+    assert wall > 0.95 * paced.result.ticks / 1000.0
+    assert os.sched_getaffinity(0) == before  # undone after the loop
+
+
+def test_a_tampered_recording_does_not_replay_and_the_command_exits_1(run, ckpt, tmp_path, capsys):
+    """The replay is a real comparison: one joint reading changed by one encoder count changes the
+    torques from that tick on."""
+    import pyarrow as pa
+
+    from torch_nnosc.hardware.recorder import FlightRecorder, read_recording
+
+    rec = read_recording(run.recording)
+    cols = {k: v.copy() for k, v in rec.columns.items()}
+    k = rec.n_rows // 2
+    cols["q"][k, 0] += 2 * np.pi / 2**20
+    path = tmp_path / "tampered.arrows"
+    with FlightRecorder(path, n_joints=rec.n_joints, metadata=rec.metadata) as out:
+        for i in range(rec.n_rows):
+            out.append(*(cols[c.name][i] if c.name != "R_d" else cols["R_d"][i].reshape(3, 3) for c in _columns()))
+    assert pa.ipc.open_stream(str(path)).read_all().num_rows == rec.n_rows
+    report = replay(path, ckpt, out_dir=tmp_path / "r")
+    assert report.max_abs_diff > 0.0
+    assert main(["replay", str(path), "--checkpoint", str(ckpt), "--out", str(tmp_path / "r2")]) == 1
+
+
+def _columns():
+    from torch_nnosc.hardware.recorder import COLUMNS
+
+    return COLUMNS
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_nnosc_run_ramps_down_and_exits_130(ckpt, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "int"
+    cmd = [sys.executable, "-c", "import sys; from torch_nnosc.cli import main; sys.exit(main())"]
+    cmd += ["run", "--checkpoint", str(ckpt), "--connect", "sim://", "--seconds", "20", "--out", str(out), "--quiet"]
+    cmd += [f"--set={s}" for s in [*SHORT[:-1], "online.realtime=true"]]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # until it tracks: 1 s recorded
+        time.sleep(0.2)
+        rec = out / "recording.arrows"
+        if rec.exists() and read_recording(rec).n_rows >= 1000:
+            break
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "ramped down" in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted" and metrics["ticks"] < 20000
+    r = read_recording(out / "recording.arrows")
+    assert r.complete and r.columns["phase"][-1] == Phase.STOP
+    np.testing.assert_array_equal(r.columns["xd_dot"][-10:], 0.0)

@@ -812,12 +812,14 @@ def _add_replay(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> No
     """``nnosc replay``: the controller re-run on a recording."""
     r = sub.add_parser(
         "replay",
-        parents=[common],
         help="re-run a checkpoint's controller on a recording; the largest torque difference (0: exact)",
+        description="The recorded checkpoint, overrides, adaptation setting and step path are used: replay "
+        "takes no --set or --robot of its own.",
     )
     r.add_argument("file", help="a recording written by nnosc run")
     r.add_argument("--checkpoint", required=True, help="the checkpoint the recording was made with")
-    r.add_argument("--out", help="folder for the replay's figure")
+    r.add_argument("--out", help="folder for the run's figures and replay_torque.png (default: <recording>-replay)")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_replay)
 
 

@@ -17,12 +17,12 @@ __all__ = ["cmd_run", "cmd_replay", "EXIT_SAFETY_TRIP", "EXIT_ROBOT"]
 
 log = logging.getLogger("torch_nnosc.cli")
 EXIT_SAFETY_TRIP, EXIT_ROBOT = 4, 5
-_EXIT = {"ok": 0, "tripped": EXIT_SAFETY_TRIP, "robot_error": EXIT_ROBOT, "interrupted": 130}
+_EXIT = {"ok": 0, "tripped": EXIT_SAFETY_TRIP, "robot_error": EXIT_ROBOT, "interrupted": 130, "cut": 3}
 
 
 def _format_timing(timing: dict[str, dict[str, Any]]) -> list[str]:
     rows = []
-    for part in ("latency", "controller", "safety", "recorder", "period"):
+    for part in ("latency", "controller", "safety", "recorder", "busy", "period"):
         s = timing.get(part)
         if not s or not s.get("ticks"):
             continue
@@ -39,9 +39,8 @@ def cmd_run(args) -> int:
     from torch_nnosc.errors import RobotError
     from torch_nnosc.workflow.online import run_online_checkpoint
 
-    interrupts = getattr(args, "interrupts", None)
-    if interrupts is not None:
-        interrupts.graceful()
+    # Ctrl-C before the loop (loading, compiling) ends the command at once, as at every start-up
+    # (torque control has not started yet); the loop then installs its own handler, which ramps down
     try:
         report = run_online_checkpoint(
             args.checkpoint,
@@ -69,8 +68,10 @@ def cmd_run(args) -> int:
     )
     log.info("per-tick compute and the robot's period:\n%s", "\n".join(_format_timing(m["timing_us"])))
     log.info(
-        "late ticks %d; torque rate-limited on %.2f %% of ticks, clamped on %.2f %%",
+        "late ticks %d (%d of them the client's own: its tick took longer than the period); "
+        "torque rate-limited on %.2f %% of ticks, clamped on %.2f %%",
         m["late_ticks"],
+        m["client_late_ticks"],
         100 * m["rate_limited_share"],
         100 * m["clamped_share"],
     )
@@ -87,7 +88,7 @@ def cmd_run(args) -> int:
 
 def cmd_replay(args) -> int:
     """``nnosc replay``: re-run the controller on a recording; the largest torque difference."""
-    from torch_nnosc.workflow.online import replay
+    from torch_nnosc.workflow.replay import replay
 
     report = replay(args.file, args.checkpoint, out_dir=args.out)
     tail = "" if report.complete else " (the recording ends without its end marker: the run was cut)"
@@ -98,5 +99,6 @@ def cmd_replay(args) -> int:
         tail,
         report.max_abs_diff,
     )
+    log.info("wrote %s in %s", ", ".join(p.name for p in report.figures), report.out_dir)
     print(f"max_abs_torque_diff {report.max_abs_diff:.17g}")
     return 0 if report.max_abs_diff == 0.0 else 1

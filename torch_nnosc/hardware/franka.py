@@ -1,4 +1,4 @@
-"""A Franka arm (FR3, Panda) behind :class:`~torch_nnosc.hardware.interface.RobotInterface`, through
+"""A Franka Research 3 behind :class:`~torch_nnosc.hardware.interface.RobotInterface`, through
 pylibfranka's torque control (``pip install torch-nnosc[franka]``; pylibfranka 0.21.3, libfranka's
 own Python bindings).
 
@@ -6,10 +6,10 @@ own Python bindings).
 :class:`~torch_nnosc.errors.RobotError`), sets the collision thresholds, and starts torque control
 at the first :meth:`FrankaRobot.read`; every later ``read`` blocks until the robot's next 1 kHz
 state (libfranka's ``ActiveControl.readOnce``), every ``write`` sends the torque for it
-(``writeOnce(Torques(tau))``). :meth:`FrankaRobot.close` ends the motion (a last zero torque with
-``motion_finished``); the robot then holds its pose on its own. Every exception of libfranka
-(network, control, command, realtime) becomes a :class:`~torch_nnosc.errors.RobotError` carrying
-libfranka's message.
+(``writeOnce(Torques(tau))``). :meth:`FrankaRobot.close` ends the motion (the last torque sent,
+once more, with ``motion_finished``: no unshaped step); the robot then holds its pose on its own.
+Every exception of libfranka (network, control, command, realtime) becomes a
+:class:`~torch_nnosc.errors.RobotError` carrying libfranka's message.
 
 What the robot does to a command, and what this module leaves to the safety layer:
 
@@ -93,6 +93,9 @@ def _thresholds(value: float | Sequence[float], size: int, name: str) -> list[fl
     return arr.tolist()
 
 
+_TOOL_TOLERANCE = 1e-4  # [m] FK against the reported O_T_EE (the embedded fr3 on franky-sim: 5e-8 m)
+
+
 class FrankaRobot(RobotInterface):
     """A Franka arm in joint torque control at 1 kHz (the robot adds gravity itself).
 
@@ -147,6 +150,7 @@ class FrankaRobot(RobotInterface):
         self._q = np.zeros(_N_JOINTS)  # reused by every read (Reading.q)
         self._t0: float | None = None
         self._pending_write = False
+        self._last_tau = [0.0] * _N_JOINTS  # the last torque sent: the finishing command repeats it
         self._closed = False
         self._ended: str | None = None  # why torque control ended (it is never restarted)
         self._exc = self._errors()
@@ -165,6 +169,33 @@ class FrankaRobot(RobotInterface):
         except self._exc as exc:
             self._robot = None
             raise RobotError(f"Franka at {host!r} refused the collision thresholds: {exc}") from exc
+        self._check_tool_frame()
+
+    def _check_tool_frame(self) -> None:
+        """The description's tool frame must be the robot's own ``O_T_EE`` (the arm and the end
+        effector configured in Desk): else the workspace and tracking rules would watch another
+        point than the controller moves. Refused with :class:`RobotError` beyond ``_TOOL_TOLERANCE``."""
+        import torch
+
+        from torch_nnosc.model.kinematics import Kinematics
+
+        assert self._robot is not None
+        try:
+            state = self._robot.read_once()
+        except self._exc as exc:
+            self._robot = None
+            raise RobotError(f"Franka at {self.host!r}: cannot read the state: {exc}") from exc
+        q = torch.as_tensor(np.asarray(state.q, dtype=np.float64)).unsqueeze(0)
+        p, _ = Kinematics(self.description).forward_kinematics(q)
+        reported = np.asarray(state.O_T_EE, dtype=np.float64).reshape(4, 4, order="F")[:3, 3]
+        gap = float(np.linalg.norm(p[0].numpy() - reported))
+        if gap > _TOOL_TOLERANCE:
+            self._robot = None
+            raise RobotError(
+                f"Franka at {self.host!r}: its own tool position O_T_EE is {gap * 1e3:.1f} mm from the "
+                f"description's {self.description.ee_site!r} ({self.description.path.name}) at the same joint "
+                "angles: another arm, or another end effector set in Desk; give a description of this one"
+            )
 
     def _errors(self) -> tuple[type[BaseException], ...]:
         pf = self._pf
@@ -271,17 +302,19 @@ class FrankaRobot(RobotInterface):
         except self._exc as exc:
             self._fail("write refused", exc)
         self._pending_write = False
+        self._last_tau = values
 
     def close(self) -> None:
-        """End torque control (a last zero torque with ``motion_finished``; the robot then holds
-        its pose with its own controller) and release the connection. Idempotent; errors while
-        ending a motion that is already lost are logged, not raised."""
+        """End torque control (the last torque sent once more, with ``motion_finished``: no step
+        that the safety layer did not shape; the robot then holds its pose with its own
+        controller) and release the connection. Idempotent; errors while ending a motion that is
+        already lost are logged, not raised."""
         if self._closed:
             return
         self._closed = True
         control, self._control = self._control, None
         if control is not None:
-            final = self._pf.Torques([0.0] * _N_JOINTS)
+            final = self._pf.Torques(self._last_tau)
             final.motion_finished = True
             try:
                 if not self._pending_write:

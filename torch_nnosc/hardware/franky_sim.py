@@ -103,7 +103,11 @@ class FrankySim:
         if not ok:
             raise RobotError(why)
         host = host or free_loopback_host()
-        log_path = Path(log) if log is not None else Path(tempfile.mkstemp(prefix="franky-sim-", suffix=".log")[1])
+        if log is None:
+            fd, name = tempfile.mkstemp(prefix="franky-sim-", suffix=".log")
+            os.close(fd)
+            log = name
+        log_path = Path(log)
         # ``python -m franky_sim.run_server`` is the ``franky-sim`` console script, without relying on
         # PATH; without ``-s mujoco`` it tries Genesis first and aborts
         cmd = [sys.executable, "-m", "franky_sim.run_server", "-s", "mujoco", "--hostname", host]

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from torch_nnosc.control.controllers import TaskSpaceController
-from torch_nnosc.errors import ConfigError, NNOSCError, RobotError, SafetyTrip, ShapeError
+from torch_nnosc.errors import ConfigError, OutputError, RobotError, SafetyTrip, ShapeError
 from torch_nnosc.hardware.interface import RobotInterface
 from torch_nnosc.hardware.motion import MotionPlan, Phase, stop_segment
 from torch_nnosc.hardware.recorder import FlightRecorder
@@ -64,7 +64,8 @@ class OnlineResult:
     """What an online run did, tick by tick (arrays of length ``ticks``).
 
     ``status``: ``"ok"`` (the plan ran to its end), ``"interrupted"`` (Ctrl-C: ramped down and
-    stopped), ``"tripped"`` (``trip`` says which rule) or ``"robot_error"`` (``error``).
+    stopped), ``"tripped"`` (``trip`` says which rule), ``"robot_error"`` (``error``), or ``"cut"``
+    (the loop ran out of its preallocated room: a bug).
     """
 
     status: str
@@ -79,10 +80,17 @@ class OnlineResult:
     tau_sent: np.ndarray  # (N, n) [N m]
     flags: np.ndarray  # (N,) uint32
     period: np.ndarray  # (N,) [s] as the robot reported it
-    compute: dict[str, np.ndarray]  # controller, safety, recorder, latency (read to write) [s]
+    compute: dict[str, np.ndarray]  # controller, safety, recorder, latency (read to write), busy (the whole tick) [s]
     track_start: int = 0
     track_end: int = 0
     extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def client_late_ticks(self) -> int:
+        """Ticks on which the client itself took longer than a period (read to the end of its work,
+        the recorder's write included): the ticks it made late, whatever the robot's clock says."""
+        busy = self.compute.get("busy")
+        return 0 if busy is None else int(np.count_nonzero(busy > 1.0 / self.rate_hz))
 
     @property
     def e_pos(self) -> np.ndarray:
@@ -209,7 +217,8 @@ class _Loop:
         # per-tick results: the plan's length plus room for a ramp-down started at its last tick
         # and for a whole fallback after a trip at any tick
         fallback = int(math.ceil(safety.spec.fallback_seconds * self.rate))
-        cap = len(plan) + 4 * int(self.rate) + fallback + 16
+        ramp_down = int(math.ceil((plan.stop_seconds + plan.hold_seconds) * self.rate))
+        cap = len(plan) + ramp_down + fallback + 16
         self.cap = cap
         self.rec: dict[str, np.ndarray] = {
             "phase": np.zeros(cap, np.uint8),
@@ -220,8 +229,9 @@ class _Loop:
             "flags": np.zeros(cap, np.uint32),
             "period": np.zeros(cap),
         }
-        self.times = {name: np.zeros(cap) for name in ("controller", "safety", "recorder", "latency")}
+        self.times = {name: np.zeros(cap) for name in ("controller", "safety", "recorder", "latency", "busy")}
         self.interrupt = _Interrupt()
+        self.record_error: OutputError | None = None
 
     def _step_controller(self, tick: int, k: int, arrays: tuple[np.ndarray, ...]) -> np.ndarray:
         for dst, src in zip(self.target_np, arrays, strict=True):
@@ -233,8 +243,8 @@ class _Loop:
         self.tau_ctrl[:] = math.nan
         try:
             tau = self.controller.step_tensor(self.q_t, self.target)
-        except NNOSCError as exc:  # non-finite output, a singularity: the controller changed nothing
-            self.safety.trip_controller("controller", tick, {"error": str(exc)})
+        except Exception as exc:  # a singularity, a non-finite output (state unchanged), or a bug
+            self.safety.trip_controller("controller", tick, {"error": f"{type(exc).__name__}: {exc}"})
             return self.safety.fallback(self.q_np)
         self.tau_ctrl[:] = tau.detach().cpu().numpy()[0] if not self.shared else tau.numpy()[0]
         packed = self.controller.last_packed
@@ -285,7 +295,12 @@ class _Loop:
                 if self.interrupt.requested and not stopping and safety.trip is None:
                     stopping, status = True, "interrupted"
                     j = max(k - 1, 0)  # the row sent last tick: the ramp's first row is one tick after it
-                    arrays = stop_segment((arrays[0][j], arrays[1][j], arrays[2][j], arrays[3][j]), self.rate)
+                    arrays = stop_segment(
+                        (arrays[0][j], arrays[1][j], arrays[2][j], arrays[3][j]),
+                        self.rate,
+                        plan.stop_seconds,
+                        plan.hold_seconds,
+                    )
                     phases = np.full(len(arrays[0]), Phase.STOP, np.uint8)
                     k = 0
                 p_tool = self.p_tool if tick > 0 else None
@@ -305,29 +320,16 @@ class _Loop:
                 t3 = clock()
                 phase = Phase.FALLBACK if safety.trip is not None else phases[k]
                 if rec is not None:
-                    rec.append(
-                        tick,
-                        reading.t,
-                        self.q_np,
-                        arrays[0][k],
-                        arrays[1][k],
-                        arrays[2][k],
-                        arrays[3][k],
-                        self.tau_ctrl,
-                        sent,
-                        safety.flags,
-                        ok and self.controller_adapts,
-                        phase,
-                        reading.period,
-                        (t2 - t1) * 1e-9 if ok else 0.0,
-                        (t1 - t0) * 1e-9,
-                        rec_time,
-                    )
-                    if rec.due:
-                        rec.flush()
+                    try:
+                        self._record(rec, tick, reading, arrays, k, sent, ok, phase, t0, t1, t2, rec_time)
+                    except OutputError as exc:  # the disk is full, the file was lost: no run without a record
+                        safety.trip_controller("recorder", tick, {"error": str(exc)})
+                        self.record_error = exc
+                        rec = None
                 t4 = clock()
                 rec_time = (t4 - t3) * 1e-9
                 self._store(tick, reading, phase, arrays[0][k], sent, ok, t0, t1, t2, t3, t4)
+                self.times["busy"][tick] = (clock() - t0) * 1e-9  # the client's whole tick, before it waits
                 tick += 1
                 if safety.trip is not None:
                     if safety.fallback_done:
@@ -337,7 +339,32 @@ class _Loop:
                 k += 1
                 if k >= len(arrays[0]):
                     break
+            else:  # out of room before the plan's end (cannot happen: the room is the plan's and more)
+                status = "cut"
         return self._result(tick, status, error)
+
+    def _record(self, rec, tick, reading, arrays, k, sent, ok, phase, t0, t1, t2, rec_time) -> None:
+        """Append the tick's row; write the batch out when it is full (the torque has gone already)."""
+        rec.append(
+            tick,
+            reading.t,
+            self.q_np,
+            arrays[0][k],
+            arrays[1][k],
+            arrays[2][k],
+            arrays[3][k],
+            self.tau_ctrl,
+            sent,
+            self.safety.flags,
+            ok and self.safety.trip is None and self.controller_adapts,  # a refused step adapted nothing
+            phase,
+            reading.period,
+            (t2 - t1) * 1e-9 if ok else 0.0,
+            (t1 - t0) * 1e-9,
+            rec_time,
+        )
+        if rec.due:
+            rec.flush()
 
     @property
     def controller_adapts(self) -> bool:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from torch_nnosc.control.trajectory import Trajectory
+from torch_nnosc.errors import TrajectoryError
 
 __all__ = ["Phase", "MotionPlan", "plan_motion", "stop_segment"]
 
@@ -38,6 +39,8 @@ class MotionPlan:
     phase: np.ndarray
     track_start: int
     track_end: int
+    stop_seconds: float = 1.0  # the ramp-down, also of a Ctrl-C [s]
+    hold_seconds: float = 0.5  # the hold after it [s]
 
     def __len__(self) -> int:
         return len(self.p)
@@ -47,13 +50,15 @@ def _skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def _exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w (3,) [rad]`` (Rodrigues)."""
+def _exp_along(w: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)``: the rotations of ``scale[k] · w`` for a fixed rotation vector ``w (3,)``
+    (Rodrigues, vectorised: the ramp-down of a Ctrl-C is planned between two ticks)."""
     theta = float(np.linalg.norm(w))
     if theta < 1e-12:
-        return np.eye(3) + _skew(w)
+        return np.broadcast_to(np.eye(3), (len(scale), 3, 3)).copy()
     K = _skew(w / theta)
-    return np.eye(3) + math.sin(theta) * K + (1 - math.cos(theta)) * K @ K
+    angle = scale * theta
+    return np.eye(3) + np.sin(angle)[:, None, None] * K + (1.0 - np.cos(angle))[:, None, None] * (K @ K)
 
 
 def _log(R: np.ndarray) -> np.ndarray:
@@ -87,7 +92,7 @@ def _move(p0, R0, p1, R1, duration: float, n: int, dt: float):
     d = p1 - p0
     w = R0 @ _log(R0.T @ R1)  # the rotation from R0 to R1, in the base frame
     p = p0 + s[:, None] * d
-    R = np.stack([_exp(si * w) @ R0 for si in s])
+    R = _exp_along(w, s) @ R0
     v = np.concatenate([sd[:, None] * d, sd[:, None] * w], axis=1)
     a = np.concatenate([sdd[:, None] * d, sdd[:, None] * w], axis=1)
     return p, R, v, a
@@ -128,6 +133,11 @@ def plan_motion(
     move = tuple(x[:n_move] for x in move)
     target = trajectory.sample(torch.arange(n_track + 1, dtype=torch.float64) * dt)
     track = tuple(x.numpy() for x in target)
+    if n_track and (np.abs(track[2][0]).max() > 1e-9 or np.abs(track[3][0]).max() > 1e-6):
+        raise TrajectoryError(
+            "the trajectory does not start at rest (ẋd(0) or ẍd(0) is not 0): the move to its start "
+            "would end in a jump of velocity; give it a speed ramp (trajectory.ramp > 0)"
+        )
     parts = [hold, move, tuple(x[:n_track] for x in track)]
     phases = [Phase.HOLD] * n_hold + [Phase.MOVE] * n_move + [Phase.TRACK] * n_track
     body = [np.concatenate([part[i] for part in parts]) for i in range(4)]
@@ -144,6 +154,8 @@ def plan_motion(
         phase=phase,
         track_start=n_hold + n_move,
         track_end=n_hold + n_move + n_track,
+        stop_seconds=stop_seconds,
+        hold_seconds=hold_seconds,
     )
 
 
@@ -168,7 +180,7 @@ def stop_segment(
     accel = (-6 * s + 6 * s**2) / T
     lin, ang = v_c[:3], v_c[3:]
     p = p_c + dist[:, None] * lin
-    R = np.stack([_exp(d * ang) @ R_c for d in dist])
+    R = _exp_along(ang, dist) @ R_c
     v = np.concatenate([speed[:, None] * lin, speed[:, None] * ang], axis=1)
     a = np.concatenate([accel[:, None] * lin, accel[:, None] * ang], axis=1)
     return p, R, v, a

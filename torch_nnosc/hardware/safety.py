@@ -15,7 +15,8 @@ Rules that trip (checked on the reading, before the controller, so a tripped tic
 ``workspace``       the tool outside the Cartesian box (default: the planned path's box grown by
                     ``workspace_margin``)
 ``tracking_error``  ``‖p_d − p‖`` over ``tracking_error_limit`` [m]
-``controller``      the controller refused the tick (non-finite output, a singularity)
+``controller``      the controller refused the tick (non-finite output, a singularity) or failed
+``recorder``        the recording cannot be written (a full disk): no run goes on unrecorded
 ==================  ===========================================================================
 
 The two Cartesian rules see the tool position the controller computed from the previous reading
@@ -63,6 +64,7 @@ class Flag:
     WORKSPACE = 1 << 13
     TRACKING_ERROR = 1 << 14
     CONTROLLER = 1 << 15
+    RECORDER = 1 << 16
 
 
 RULES: dict[str, int] = {
@@ -74,6 +76,7 @@ RULES: dict[str, int] = {
     "workspace": Flag.WORKSPACE,
     "tracking_error": Flag.TRACKING_ERROR,
     "controller": Flag.CONTROLLER,
+    "recorder": Flag.RECORDER,
 }
 _NAMES = {
     Flag.CLAMPED: "clamped",
@@ -92,7 +95,8 @@ def flag_names(flags: int) -> list[str]:
 
 @dataclass(frozen=True)
 class SafetySpec:
-    """The limits of :class:`SafetyLayer` (the ``safety:`` config section; units in brackets).
+    """The limits of :class:`SafetyLayer`, and the ``safety:`` config section itself (same keys;
+    units in brackets).
 
     ``None`` turns a rule off (``torque_rate_limit``, ``joint_velocity_limit``,
     ``tracking_error_limit``, ``deadline``); ``workspace_min``/``workspace_max`` of ``None`` take
@@ -106,8 +110,8 @@ class SafetySpec:
     joint_trip: float = 0.01  # [rad] trip this close to a limit
     joint_velocity_limit: float | None = 2.0  # [rad/s]
     velocity_cutoff_hz: float = 50.0  # low-pass of the velocity guard's backward difference
-    workspace_min: tuple[float, float, float] | None = None  # [m]
-    workspace_max: tuple[float, float, float] | None = None  # [m]
+    workspace_min: list[float] | None = None  # [m] (3,)
+    workspace_max: list[float] | None = None  # [m] (3,)
     workspace_margin: float = 0.1  # [m]
     tracking_error_limit: float | None = 0.05  # [m]
     deadline: float | None = 0.02  # [s]
@@ -161,7 +165,8 @@ class SafetyLayer:
         workspace: ``(lo (3,), hi (3,)) [m]``, used where the spec gives no box.
 
     The per-tick work runs on Python floats: for seven joints that is several times faster than
-    numpy's per-call overhead (about 2 µs a tick in all, ``scripts/bench_online.py``).
+    numpy's per-call overhead (4.4 µs a tick for the check and the command together, measured
+    back to back; a tick of an online run measures more, the loop's wake-up included).
     """
 
     def __init__(
@@ -358,8 +363,8 @@ class SafetyLayer:
                 f + k * (h - x) - d * v
                 for f, h, x, v in zip(self._hold_tau, self._hold_q, q.tolist(), self._qd, strict=True)
             ]
-            if not math.isfinite(sum(out)):
-                out = [0.0] * self.n
+            if not math.isfinite(sum(out)):  # a NaN reading: hold the torque that held the arm
+                out = list(self._hold_tau)
         return self._limit(out)
 
     @property

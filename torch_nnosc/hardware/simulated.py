@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torch_nnosc.errors import ConfigError, RobotError
+from torch_nnosc.errors import ConfigError, NonFiniteError, RobotError
 from torch_nnosc.hardware.interface import Reading, RobotInterface
 from torch_nnosc.model.robot import RobotDescription
 from torch_nnosc.sim.plant import Plant
@@ -119,8 +119,12 @@ class SimulatedRobot(RobotInterface):
         if self.tick > 0:
             late = f.late.get(self.tick, 0.0)
             periods += int(round(late * self._rate))
-            for _ in range(periods):  # the robot runs on with the torque it has while the client stalls
-                self._reading = self.plant.step(self._tau).numpy()[0]
+            try:
+                for _ in range(periods):  # the robot runs on with the torque it has while the client stalls
+                    self._reading = self.plant.step(self._tau).numpy()[0]
+            except NonFiniteError as exc:  # a real arm would have stopped itself: the robot is gone
+                self._closed = True
+                raise RobotError(f"the simulated arm diverged at tick {self.tick}: {exc}") from exc
         if self.realtime:
             self._pace(periods)
         if self.tick not in f.stale:

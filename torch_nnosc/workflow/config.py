@@ -250,7 +250,6 @@ class PlantConfig:
     noise_std: float = 0.0
     payload_mass: float = 0.0
     payload_at: float = 0.0
-    gravity_compensated: bool | None = None  # the arm adds g(q) itself (None: the robot's own fact)
     seed: int = 0
     threads: int | None = None  # MuJoCo batch threads (None: 1 below 64 robots, else all CPUs)
 
@@ -331,31 +330,6 @@ class IdentifyConfig:
 
 
 @dataclass
-class SafetyConfig:
-    """The safety layer of an online run (:class:`~torch_nnosc.hardware.safety.SafetySpec`, same
-    keys; ``null`` turns a rule off): torque clamp and rate limit, joint band, velocity guard,
-    workspace box, tracking error, deadline watchdog, fallback."""
-
-    torque_margin: float = 1.0
-    torque_rate_limit: float | None = None  # [N m/s]; a Franka's preset: 1000
-    joint_band: float = 0.1  # [rad]
-    joint_band_stiffness: float = 20.0  # [N m/rad]
-    joint_trip: float = 0.01  # [rad]
-    joint_velocity_limit: float | None = 2.0  # [rad/s]
-    velocity_cutoff_hz: float = 50.0
-    workspace_min: list[float] | None = None  # [m]; null: the planned path's box grown by workspace_margin
-    workspace_max: list[float] | None = None
-    workspace_margin: float = 0.1  # [m]
-    tracking_error_limit: float | None = 0.05  # [m]
-    deadline: float | None = 0.02  # [s]
-    late_factor: float = 1.5
-    late_ticks: int = 10
-    fallback_seconds: float = 0.5  # [s]
-    hold_stiffness: float = 50.0  # [N m/rad]
-    hold_damping: float = 5.0  # [N m s/rad]
-
-
-@dataclass
 class OnlineConfig:
     """``nnosc run``: how long to track, the bring-up's hold, move and ramp-down, the seconds the
     metrics cover (the last of the tracking), whether ``sim://`` runs paced to the wall clock, and
@@ -388,7 +362,7 @@ class ExperimentConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     run: RunConfig = field(default_factory=RunConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    safety: SafetySpec = field(default_factory=SafetySpec)  # the spec itself: one source of its defaults
     online: OnlineConfig = field(default_factory=OnlineConfig)
 
     def validate(self, source: str = "<config>") -> ExperimentConfig:
@@ -423,12 +397,8 @@ class ExperimentConfig:
         return self._spec(self.controller, LagrangianGains, "controller", width=6)
 
     def safety_spec(self) -> SafetySpec:
-        """The ``safety`` section as the safety layer's spec (same keys)."""
-        values = {f.name: getattr(self.safety, f.name) for f in dataclasses.fields(SafetyConfig)}
-        for key in ("workspace_min", "workspace_max"):
-            if values[key] is not None:
-                values[key] = tuple(values[key])
-        return SafetySpec(**values)
+        """The ``safety`` section: the safety layer's spec itself (validated when it was read)."""
+        return self.safety
 
     def controller_specs(self) -> dict[str, Any]:
         """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``,
@@ -613,7 +583,10 @@ def _from_dict(cls, data: dict, source: str, prefix: str = "", default=None):
             kwargs[name] = _convert(data[name], hints[name], prefix + name, source, getattr(default, name))
         else:
             kwargs[name] = copy.deepcopy(getattr(default, name))
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a spec used as a section (safety) checks its own values
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 def _controller(data: Any, source: str, default) -> ControllerConfig:
@@ -960,11 +933,8 @@ def _validate_identify(source: str, ident: IdentifyConfig, period: float) -> Non
 
 
 def _validate_online(source: str, cfg: ExperimentConfig) -> None:
-    """The safety section builds its spec (whose checks name the key); the online durations are positive."""
-    try:
-        cfg.safety_spec()
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+    """The online durations are positive, the loop thread's settings in range (the safety section
+    checked itself when it was built: :class:`SafetySpec`)."""
     o = cfg.online
     for key in ("seconds", "move_speed", "move_angular_speed", "measure_seconds"):
         _positive(source, f"online.{key}", getattr(o, key))

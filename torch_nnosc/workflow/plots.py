@@ -4,6 +4,9 @@
 * ``fig5_position_error.png``: ‖e_pos‖ [mm] against time (Fig. 5);
 * ``fig6_orientation_error.png``: ‖e_ori‖ [deg] against time (Fig. 6);
 * ``fig7_8_weight_norms.png``: ‖Ŵ_p‖ and ‖V̂_p‖ for p = M, B, g, τ against time (Figs. 7-8).
+
+And those of an online run (:func:`save_online_figures`): ``online_error.png``,
+``online_torque.png``, ``online_timing.png``.
 """
 
 from __future__ import annotations
@@ -16,12 +19,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from torch_nnosc._io import atomic_write
+from torch_nnosc.hardware.loop import OnlineResult
+from torch_nnosc.hardware.motion import Phase
 from torch_nnosc.workflow.experiment import RunRecord
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["save_run_figures"]
+__all__ = ["save_run_figures", "save_online_figures"]
 
 _TERM_LABELS = {"M": r"$\hat M_x$", "B": r"$\hat B_x$", "g": r"$\hat g_x$", "tau": r"$\hat\tau_x$"}
 # ĝx and τ̂x coincide while their hidden layers are still identical (zero initial V): dash one
@@ -99,6 +104,49 @@ def save_run_figures(record: RunRecord, out_dir: str | Path, title: str) -> list
         axes[0].set_title("Output-layer weight norms (cf. paper Figs. 7-8)", fontsize=10)
         axes[1].set_title(f"Hidden-layer weight norms — {title}", fontsize=10)
         paths.append(_save(fig, out / "fig7_8_weight_norms.png", plt))
+    return paths
+
+
+def save_online_figures(result: OnlineResult, out_dir: str | Path, title: str) -> list[Path]:
+    """``online_error.png`` (‖e_pos‖ and the phases), ``online_torque.png`` (torques sent) and
+    ``online_timing.png`` (per-tick compute and period histograms)."""
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    paths: list[Path] = []
+    if result.ticks == 0:
+        return paths
+    t = np.arange(result.ticks) / result.rate_hz
+    fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    ax.plot(t, result.e_pos * 1e3, lw=0.7)
+    for phase, color in ((Phase.MOVE, "tab:orange"), (Phase.STOP, "tab:green"), (Phase.FALLBACK, "tab:red")):
+        rows = np.flatnonzero(result.phase == phase)
+        if len(rows):
+            ax.axvspan(t[rows[0]], t[rows[-1]], color=color, alpha=0.12, label=Phase.NAMES[phase])
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("‖e_pos‖ [mm]")
+    ax.set_title(f"Position error — {title}", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, out_dir / "online_error.png", plt))
+
+    fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    ax.plot(t, result.tau_sent, lw=0.6)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("torque sent [N m]")
+    ax.set_title(f"Joint torques after the safety layer — {title}", fontsize=10)
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, out_dir / "online_torque.png", plt))
+
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
+    # the recording has no latency column: its replay shows the two parts before the write
+    lat = result.compute.get("latency", result.compute["controller"] + result.compute["safety"]) * 1e6
+    axes[0].hist(lat, bins=100, log=True)
+    axes[0].set_xlabel("read-to-write latency [µs]")
+    axes[0].set_ylabel("ticks")
+    axes[1].hist(result.period[1:] * 1e3, bins=100, log=True, color="tab:gray")
+    axes[1].set_xlabel("period reported by the robot [ms]")
+    fig.suptitle(f"Per-tick timing — {title}", fontsize=10)
+    paths.append(_save(fig, out_dir / "online_timing.png", plt))
     return paths
 
 
