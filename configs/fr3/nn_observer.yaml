@@ -3,7 +3,7 @@
 # so ĝx only learns what the robot's own compensation leaves. The circle is smaller and slower than
 # the Panda's (50 mm, 4 s) and the networks adapt at a quarter of the Panda's gains F: a prototype on
 # franky-sim with a 1 N m/tick torque-rate limit saw the Panda's gains oscillate at 40 Hz, and F/4
-# track the circle at 1.2 mm max. Not yet measured with `nnosc compare --robot fr3`.
+# track the circle at 1.2 mm max. Measured on franky-sim: docs/online.md#figures-on-franky-sim.
 # Otherwise as configs/puma560/nn_observer.yaml; keys not listed take the built-in defaults.
 name: fr3_nn_observer
 
@@ -12,6 +12,10 @@ robot:
 
 controller:
   type: nn_observer
+  # the PUMA's Λ1, Λ2 (the defaults). Higher gains tracked better on franky-sim for a while, then
+  # not: 2 Λ1 and 2 Λ2 gave 0.69 mm over 30 s, 4 Λ1 and 2 Λ2 0.38 mm over 30 s but a 60 s and a
+  # 5-minute run grew a joint-7 oscillation until the velocity guard tripped (2 rad/s, 11.5 and 13.8 s
+  # in); these ran 5 minutes at 1.15 mm (docs/online.md#figures-on-franky-sim)
 
 networks:
   M:

@@ -278,7 +278,7 @@ def test_non_finite_torque_trips_on_the_tick_checked_and_sends_the_fallback():
 
 def test_controller_trip_latches_like_a_rule():
     layer = _started()
-    layer.trip_controller("controller", 9, {"error": "singular"})
+    layer.latch("controller", 9, {"error": "singular"})
     trip = _assert_tripped(layer, "controller", 9)
     assert trip.values == {"error": "singular"} and "singular" in str(trip)
     assert not layer.check(10, Q0, T)
@@ -297,7 +297,7 @@ def test_the_trip_latches_the_first_rule_and_later_ticks_return_false():
         layer.fallback(bad_q)
         assert layer.flags & Flag.FALLBACK
     assert (first.rule, first.tick) == ("deadline", 3)
-    layer.trip_controller("controller", 30, {})
+    layer.latch("controller", 30, {})
     assert layer.trip is first
 
 
@@ -539,7 +539,7 @@ def test_fallback_of_a_non_finite_reading_is_finite():
 def test_fallback_done_after_fallback_seconds(seconds, period):
     layer = _layer(gravity_compensated=True, fallback_seconds=seconds, period=period)
     layer.reset(Q0)
-    layer.trip_controller("controller", 0, {})
+    layer.latch("controller", 0, {})
     n = round(seconds / period)
     for _ in range(n - 1):
         layer.fallback(Q0)

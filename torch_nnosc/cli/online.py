@@ -68,8 +68,8 @@ def cmd_run(args) -> int:
     )
     log.info("per-tick compute and the robot's period:\n%s", "\n".join(_format_timing(m["timing_us"])))
     log.info(
-        "late ticks %d (%d of them the client's own: its tick took longer than the period); "
-        "torque rate-limited on %.2f %% of ticks, clamped on %.2f %%",
+        "late ticks on the robot's clock %d; ticks on which the client's own work took longer than the "
+        "period %d; torque rate-limited on %.2f %% of ticks, clamped on %.2f %%",
         m["late_ticks"],
         m["client_late_ticks"],
         100 * m["rate_limited_share"],

@@ -244,7 +244,7 @@ class _Loop:
         try:
             tau = self.controller.step_tensor(self.q_t, self.target)
         except Exception as exc:  # a singularity, a non-finite output (state unchanged), or a bug
-            self.safety.trip_controller("controller", tick, {"error": f"{type(exc).__name__}: {exc}"})
+            self.safety.latch("controller", tick, {"error": f"{type(exc).__name__}: {exc}"})
             return self.safety.fallback(self.q_np)
         self.tau_ctrl[:] = tau.detach().cpu().numpy()[0] if not self.shared else tau.numpy()[0]
         packed = self.controller.last_packed
@@ -323,7 +323,7 @@ class _Loop:
                     try:
                         self._record(rec, tick, reading, arrays, k, sent, ok, phase, t0, t1, t2, rec_time)
                     except OutputError as exc:  # the disk is full, the file was lost: no run without a record
-                        safety.trip_controller("recorder", tick, {"error": str(exc)})
+                        safety.latch("recorder", tick, {"error": str(exc)})
                         self.record_error = exc
                         rec = None
                 t4 = clock()

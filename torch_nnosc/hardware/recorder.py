@@ -56,7 +56,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import pyarrow as pa  # type: ignore[import-untyped]
 
-from torch_nnosc._io import _fsync_dir
+from torch_nnosc._io import fsync_dir
 from torch_nnosc.errors import ConfigError, OutputError
 
 __all__ = [
@@ -381,7 +381,7 @@ class FlightRecorder:
         finally:
             self._closed = True
             self._file.close()
-        _fsync_dir(self._path.parent)  # the new file's directory entry, durable too
+        fsync_dir(self._path.parent)  # the new file's directory entry, durable too
 
     def __enter__(self) -> FlightRecorder:
         return self

@@ -243,7 +243,7 @@ class SafetyLayer:
             return False
         rule = self._tripped_rule(ql, period, p, p_d)
         if rule is not None:
-            self._latch(rule, tick, ql, period, p, p_d)
+            self._latch_reading(rule, tick, ql, period, p, p_d)
             return False
         return True
 
@@ -292,7 +292,7 @@ class SafetyLayer:
                 return "tracking_error"
         return None
 
-    def _latch(
+    def _latch_reading(
         self, rule: str, tick: int, ql: list[float], period: float, p: np.ndarray | None, p_d: np.ndarray | None
     ) -> None:
         values: dict[str, object] = {"period": period}
@@ -313,15 +313,16 @@ class SafetyLayer:
         elif rule == "tracking_error" and p is not None and p_d is not None:
             values["error"], values["limit"] = math.dist(p.tolist(), p_d.tolist()), self.error_max
         values["q_all"] = ql
-        self.trip_controller(rule, tick, values)
+        self.latch(rule, tick, values)
         if math.isfinite(sum(ql)):
             if self._q_prev is not ql:  # tripped before the velocity guard saw this reading: it does now,
                 self._update_velocity(ql, period)  # so the next difference spans one period, not two
             self._hold_q = list(ql)
 
-    def trip_controller(self, rule: str, tick: int, values: dict) -> None:
-        """Latch a trip of ``rule`` at ``tick`` (also for the loop: ``"controller"`` when the
-        controller raised, ``"non_finite"`` for its torque)."""
+    def latch(self, rule: str, tick: int, values: dict) -> None:
+        """Latch a trip of ``rule`` at ``tick``: the layer's own rules, and the loop's
+        (``"controller"`` when the controller failed, ``"recorder"`` when the recording cannot be
+        written). The first trip of a run is kept."""
         if self.trip is not None:
             return
         self.flags |= RULES[rule]
@@ -343,7 +344,7 @@ class SafetyLayer:
         ``non_finite`` and gives the fallback. The returned array is reused by the next call."""
         tl = tau.tolist()
         if not math.isfinite(sum(tl)):
-            self.trip_controller("non_finite", self._tick, {"tau": tl})
+            self.latch("non_finite", self._tick, {"tau": tl})
             return self.fallback(q)
         self._repel(q.tolist(), tl)
         return self._limit(tl)

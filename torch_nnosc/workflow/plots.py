@@ -26,7 +26,7 @@ from torch_nnosc.workflow.experiment import RunRecord
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["save_run_figures", "save_online_figures"]
+__all__ = ["save_run_figures", "save_online_figures", "save_replay_figure"]
 
 _TERM_LABELS = {"M": r"$\hat M_x$", "B": r"$\hat B_x$", "g": r"$\hat g_x$", "tau": r"$\hat\tau_x$"}
 # ĝx and τ̂x coincide while their hidden layers are still identical (zero initial V): dash one
@@ -148,6 +148,21 @@ def save_online_figures(result: OnlineResult, out_dir: str | Path, title: str) -
     fig.suptitle(f"Per-tick timing — {title}", fontsize=10)
     paths.append(_save(fig, out_dir / "online_timing.png", plt))
     return paths
+
+
+def save_replay_figure(cols: dict[str, np.ndarray], replayed: np.ndarray, out: Path, title: str) -> Path:
+    """``replay_torque.png``: the recorded torques ``cols["tau_controller"] (N, n)`` and their
+    difference from the ``replayed (N, n)`` [N m], against the robot's time."""
+    plt = _pyplot()
+    t = cols["t"] - cols["t"][0] if len(cols["t"]) else cols["t"]
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.0), sharex=True)
+    axes[0].plot(t, cols["tau_controller"], lw=0.6)
+    axes[0].set_ylabel("recorded τ [N m]")
+    axes[1].plot(t, np.abs(replayed - cols["tau_controller"]), lw=0.6)
+    axes[1].set_ylabel("|replayed − recorded| [N m]")
+    axes[1].set_xlabel("robot time [s]")
+    axes[0].set_title(title, fontsize=10)
+    return _save(fig, out / "replay_torque.png", plt)
 
 
 def _save(fig: Figure, path: Path, plt: ModuleType) -> Path:

@@ -26,7 +26,7 @@ from torch_nnosc.hardware.recorder import Recording, read_recording
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.checkpoint import file_sha256, load_controller
 from torch_nnosc.workflow.config import config_to_dict
-from torch_nnosc.workflow.plots import _pyplot, _save, save_online_figures
+from torch_nnosc.workflow.plots import save_online_figures, save_replay_figure
 
 __all__ = ["ReplayReport", "replay"]
 
@@ -146,18 +146,5 @@ def replay(
     )
     title = f"replay of {Path(recording).name}"
     report.figures = save_online_figures(_as_result(rec, p), out, title)
-    report.figures.append(_torque_figure(cols, replayed, out, title))
+    report.figures.append(save_replay_figure(cols, replayed, out, title))
     return report
-
-
-def _torque_figure(cols: dict[str, np.ndarray], replayed: np.ndarray, out: Path, title: str) -> Path:
-    plt = _pyplot()
-    t = cols["t"] - cols["t"][0] if len(cols["t"]) else cols["t"]
-    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.0), sharex=True)
-    axes[0].plot(t, cols["tau_controller"], lw=0.6)
-    axes[0].set_ylabel("recorded τ [N m]")
-    axes[1].plot(t, np.abs(replayed - cols["tau_controller"]), lw=0.6)
-    axes[1].set_ylabel("|replayed − recorded| [N m]")
-    axes[1].set_xlabel("robot time [s]")
-    axes[0].set_title(title, fontsize=10)
-    return _save(fig, out / "replay_torque.png", plt)
