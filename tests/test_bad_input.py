@@ -620,7 +620,8 @@ def _other_api_rows():
     from torch_nnosc.control.networks import ThreeLayerNetwork
     from torch_nnosc.control.trajectory import Circle
     from torch_nnosc.model.robot import load_robot
-    from torch_nnosc.workflow.checkpoint import load_checkpoint
+    from torch_nnosc.model.targets import TaskTarget
+    from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller
     from torch_nnosc.workflow.config import load_config
 
     nan = math.nan
@@ -643,6 +644,19 @@ def _other_api_rows():
             "GiB of memory",
         ),
         "robot-model-missing": (lambda: load_robot("/nonexistent/arm.urdf"), errors.ModelFileError, "arm.urdf"),
+        "load-controller-none": (lambda: load_controller(None), errors.CheckpointError, "must be a file path"),
+        "overrides-a-string-not-a-list": (
+            lambda: load_config(None, "warmup.passes=2"),
+            errors.ConfigError,
+            "must be a list of KEY=VALUE strings",
+        ),
+        "override-not-a-string": (lambda: load_config(None, [3]), errors.ConfigError, "KEY=VALUE string, got int"),
+        "hold-target-wrong-shape": (
+            lambda: TaskTarget.hold(torch.zeros(4), torch.eye(3)),
+            errors.ShapeError,
+            "p must be (3,) or (B, 3)",
+        ),
+        "hold-target-not-numbers": (lambda: TaskTarget.hold([0, 0, 0], "R"), errors.ShapeError, "must be numbers"),
     }
 
 

@@ -9,6 +9,8 @@ from typing import NamedTuple
 
 import torch
 
+from torch_nnosc.errors import ShapeError
+
 __all__ = ["Pose", "TaskTarget"]
 
 
@@ -33,11 +35,22 @@ class TaskTarget(NamedTuple):
     def hold(cls, p: torch.Tensor, R: torch.Tensor) -> TaskTarget:
         """A resting target: hold the pose ``p (3,) or (B, 3) [m]``, ``R (3, 3) or (B, 3, 3)`` with
         ``ẋd = ẍd = 0``; one pose is given a batch of 1 (a controller broadcasts it to its robots)."""
-        p, R = torch.as_tensor(p), torch.as_tensor(R)
+        try:
+            p, R = torch.as_tensor(p), torch.as_tensor(R)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise ShapeError(f"TaskTarget.hold: p and R must be numbers (tensors or arrays): {exc}") from None
         if p.ndim == 1:
             p = p.unsqueeze(0)
         if R.ndim == 2:
             R = R.unsqueeze(0)
+        batches = {p.shape[0], R.shape[0]} if p.ndim == 2 and R.ndim == 3 else {0, -1}
+        if p.ndim != 2 or p.shape[1] != 3 or R.shape[1:] != (3, 3) or (len(batches) > 1 and 1 not in batches):
+            raise ShapeError(
+                f"TaskTarget.hold: p must be (3,) or (B, 3) [m] and R (3, 3) or (B, 3, 3) (one B, or 1), "
+                f"got p {tuple(p.shape)} and R {tuple(R.shape)}"
+            )
+        if not (p.is_floating_point() and R.is_floating_point()):
+            raise ShapeError(f"TaskTarget.hold: p and R must be floating point, got {p.dtype} and {R.dtype}")
         zeros = torch.zeros(p.shape[0], 6, dtype=p.dtype, device=p.device)
         return cls(p, R, zeros, zeros.clone())
 

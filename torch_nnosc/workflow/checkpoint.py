@@ -163,8 +163,10 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
     Raises:
         CheckpointError: missing, truncated or corrupt file, not a torch_nnosc checkpoint, fields
-            of the wrong type, or non-finite tensors.
+            of the wrong type, or non-finite tensors; a ``path`` that is not a path.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise CheckpointError(f"checkpoint path must be a file path (str or os.PathLike), got {type(path).__name__}")
     path = Path(path)
     if path.is_dir():
         raise CheckpointError(f"checkpoint not found: {path} is a folder")

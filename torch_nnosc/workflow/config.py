@@ -681,7 +681,14 @@ def read_yaml(path: Path, what: str = "config file") -> Any:
 
 def apply_overrides(data: dict, overrides: list[str] | None, source: str = "--set") -> dict:
     """Apply ``KEY=VALUE`` overrides (dotted keys, YAML values) to a raw mapping, in place."""
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, (list, tuple, type(None))):
+        raise ConfigError(
+            f"{source}: overrides must be a list of KEY=VALUE strings, got {type(overrides).__name__} "
+            f"{_short(overrides)} (a single override: [{_short(overrides)}])"
+        )
     for item in overrides or []:
+        if not isinstance(item, str):
+            raise ConfigError(f"{source}: each override must be a KEY=VALUE string, got {type(item).__name__}")
         if "=" not in item:
             raise ConfigError(f"{source}: expected KEY=VALUE, got {_short(item)}")
         key, text = item.split("=", 1)
