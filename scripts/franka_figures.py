@@ -45,7 +45,7 @@ def _run(cmd: list[str], log: Path, timeout: float) -> int:
 
 
 def _nnosc(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from torch_nnosc.cli import main; sys.exit(main())", *args]
+    return [sys.executable, "-m", "torch_nnosc", *args]
 
 
 def _online(out: Path, name: str, ckpt: Path, seconds: float, extra: list[str]) -> dict:

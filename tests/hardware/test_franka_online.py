@@ -160,7 +160,7 @@ def test_a_5_ms_stall_is_counted_and_a_30_ms_stall_trips_the_watchdog(
 def test_the_server_killed_mid_run_exits_5_and_the_recording_replays(fr3_checkpoint, franky_server, tmp_path):
     out = tmp_path / "lost"
     cmd = [
-        sys.executable, "-c", "import sys; from torch_nnosc.cli import main; sys.exit(main())",
+        sys.executable, "-m", "torch_nnosc",
         "run", "--checkpoint", str(fr3_checkpoint), "--connect", f"franka://{franky_server.host}",
         "--seconds", "30", "--out", str(out), "--quiet", *(f"--set={s}" for s in [*SHORT, *PATIENT]),
     ]  # fmt: skip

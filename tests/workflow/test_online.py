@@ -241,7 +241,7 @@ def test_ctrl_c_during_nnosc_run_ramps_down_and_exits_130(ckpt, tmp_path):
     import time
 
     out = tmp_path / "int"
-    cmd = [sys.executable, "-c", "import sys; from torch_nnosc.cli import main; sys.exit(main())"]
+    cmd = [sys.executable, "-m", "torch_nnosc"]
     cmd += ["run", "--checkpoint", str(ckpt), "--connect", "sim://", "--seconds", "20", "--out", str(out), "--quiet"]
     cmd += [f"--set={s}" for s in [*SHORT[:-1], "online.realtime=true"]]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)

@@ -24,7 +24,7 @@ import signal
 import threading
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from types import FrameType
@@ -41,7 +41,7 @@ from torch_nnosc.hardware.recorder import FlightRecorder
 from torch_nnosc.hardware.safety import SafetyLayer
 from torch_nnosc.model.targets import TaskTarget
 
-__all__ = ["OnlineResult", "run_online", "timing_summary"]
+__all__ = ["OnlineResult", "run_online", "timing_summary", "check_loop_thread"]
 
 _PERCENTILES = (50.0, 99.0, 99.9)
 
@@ -142,30 +142,61 @@ class _Interrupt:
                 signal.signal(signal.SIGINT, self._previous)
 
 
+Undo = Callable[[], None]
+
+
+def _pin(cpu: int) -> Undo:
+    """Pin the calling thread to ``cpu``; returns what undoes it. :class:`ConfigError` where it cannot."""
+    before = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError:
+        raise ConfigError(f"online.cpu {cpu}: not a CPU this process may run on ({sorted(before)})") from None
+    return lambda: os.sched_setaffinity(0, before)
+
+
+def _fifo(priority: int) -> Undo:
+    """Run the calling thread under SCHED_FIFO at ``priority``; returns what undoes it."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        raise ConfigError(
+            f"online.priority {priority}: SCHED_FIFO refused ({exc.strerror}); it needs CAP_SYS_NICE "
+            "or an rtprio limit (ulimit -r, /etc/security/limits.conf), as libfranka's realtime mode does"
+        ) from None
+    return lambda: os.sched_setscheduler(0, policy, param)
+
+
+def _thread_settings(cpu: int | None, priority: int | None) -> list[Undo]:
+    undo: list[Undo] = []
+    try:
+        if cpu is not None:
+            undo.append(_pin(cpu))
+        if priority is not None:
+            undo.append(_fifo(priority))
+    except ConfigError:
+        for step in reversed(undo):
+            step()
+        raise
+    return undo
+
+
+def check_loop_thread(cpu: int | None = None, priority: int | None = None) -> None:
+    """Whether the loop's thread can be pinned to ``cpu`` and run at SCHED_FIFO ``priority`` here:
+    both tried and undone at once (:class:`ConfigError` naming the key where not), so that a run
+    can refuse them before it connects to a robot."""
+    for step in reversed(_thread_settings(cpu, priority)):
+        step()
+
+
 @contextmanager
 def _realtime_process(cpu: int | None = None, priority: int | None = None) -> Iterator[None]:
     """The loop's thread for its deadline: no garbage collection (objects made so far are frozen out
     of it); optionally pinned to one ``cpu`` and run at SCHED_FIFO ``priority`` (1-99), both undone
     after. Raises :class:`ConfigError` before the first tick where either cannot be had."""
-    restore: list[Any] = []
+    restore = _thread_settings(cpu, priority)
     try:
-        if cpu is not None:
-            before = os.sched_getaffinity(0)
-            try:
-                os.sched_setaffinity(0, {cpu})
-            except OSError:
-                raise ConfigError(f"online.cpu {cpu}: not a CPU this process may run on ({sorted(before)})") from None
-            restore.append(lambda: os.sched_setaffinity(0, before))
-        if priority is not None:
-            policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            except OSError as exc:
-                raise ConfigError(
-                    f"online.priority {priority}: SCHED_FIFO refused ({exc.strerror}); it needs CAP_SYS_NICE "
-                    "or an rtprio limit (ulimit -r, /etc/security/limits.conf), as libfranka's realtime mode does"
-                ) from None
-            restore.append(lambda: os.sched_setscheduler(0, policy, param))
         enabled = gc.isenabled()
         gc.collect()
         gc.freeze()
@@ -231,7 +262,6 @@ class _Loop:
         }
         self.times = {name: np.zeros(cap) for name in ("controller", "safety", "recorder", "latency", "busy")}
         self.interrupt = _Interrupt()
-        self.record_error: OutputError | None = None
 
     def _step_controller(self, tick: int, k: int, arrays: tuple[np.ndarray, ...]) -> np.ndarray:
         for dst, src in zip(self.target_np, arrays, strict=True):
@@ -245,6 +275,7 @@ class _Loop:
             tau = self.controller.step_tensor(self.q_t, self.target)
         except Exception as exc:  # a singularity, a non-finite output (state unchanged), or a bug
             self.safety.latch("controller", tick, {"error": f"{type(exc).__name__}: {exc}"})
+            self.p_tool[:] = math.nan  # no tool position of this reading
             return self.safety.fallback(self.q_np)
         self.tau_ctrl[:] = tau.detach().cpu().numpy()[0] if not self.shared else tau.numpy()[0]
         packed = self.controller.last_packed
@@ -324,7 +355,6 @@ class _Loop:
                         self._record(rec, tick, reading, arrays, k, sent, ok, phase, t0, t1, t2, rec_time)
                     except OutputError as exc:  # the disk is full, the file was lost: no run without a record
                         safety.latch("recorder", tick, {"error": str(exc)})
-                        self.record_error = exc
                         rec = None
                 t4 = clock()
                 rec_time = (t4 - t3) * 1e-9

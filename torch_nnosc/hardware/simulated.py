@@ -81,8 +81,7 @@ class SimulatedRobot(RobotInterface):
         self.realtime = bool(realtime)
         self.faults = faults or Faults()
         self._tau = torch.zeros(1, self.n_joints, dtype=torch.float64)
-        self._q = np.zeros(self.n_joints)
-        self._q_view = self._q  # the array handed out (reused)
+        self._q = np.zeros(self.n_joints)  # the array handed out by read (reused)
         self._reading = self.plant.reset(q0).numpy()[0].copy()
         self.tick = -1
         self._closed = False
@@ -129,7 +128,7 @@ class SimulatedRobot(RobotInterface):
             self._pace(periods)
         if self.tick not in f.stale:
             self._q[:] = self._reading
-        return Reading(self.plant.time, self._q_view, periods / self._rate if self.tick > 0 else 0.0)
+        return Reading(self.plant.time, self._q, periods / self._rate if self.tick > 0 else 0.0)
 
     def _pace(self, periods: int) -> None:
         now = time.perf_counter()

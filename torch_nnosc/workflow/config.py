@@ -396,10 +396,6 @@ class ExperimentConfig:
         assert isinstance(self.controller, LagrangianControllerConfig)
         return self._spec(self.controller, LagrangianGains, "controller", width=6)
 
-    def safety_spec(self) -> SafetySpec:
-        """The ``safety`` section: the safety layer's spec itself (validated when it was read)."""
-        return self.safety
-
     def controller_specs(self) -> dict[str, Any]:
         """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``,
         ``gains``, and ``networks`` (the learning controllers) and ``filter`` (the filtered-velocity ones)."""

@@ -28,7 +28,7 @@ from torch_nnosc.control.trajectory import Trajectory
 from torch_nnosc.errors import CheckpointError, ConfigError, OutputError
 from torch_nnosc.hardware.connect import RobotURL, connect, parse_url, url_description
 from torch_nnosc.hardware.interface import RobotInterface
-from torch_nnosc.hardware.loop import OnlineResult, run_online
+from torch_nnosc.hardware.loop import OnlineResult, check_loop_thread, run_online
 from torch_nnosc.hardware.motion import MotionPlan, Phase, plan_motion
 from torch_nnosc.hardware.recorder import FlightRecorder
 from torch_nnosc.hardware.safety import Flag, SafetyLayer, flag_names
@@ -37,7 +37,7 @@ from torch_nnosc.model.robot import RobotDescription
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_trajectory
 from torch_nnosc.workflow.checkpoint import LoadedController, check_robot_argument, file_sha256, load_controller
-from torch_nnosc.workflow.config import ExperimentConfig, OnlineConfig, config_to_dict
+from torch_nnosc.workflow.config import ExperimentConfig, config_to_dict
 from torch_nnosc.workflow.plots import save_online_figures
 
 __all__ = ["OnlineReport", "run_online_checkpoint", "arms_differ"]
@@ -130,7 +130,7 @@ def run_online_checkpoint(
     seconds = _seconds(cfg.online.seconds if seconds is None else seconds)
     kin = Kinematics(loaded.controller.robot)
     trajectory, _ = build_trajectory(cfg, kin, seconds)
-    _check_loop_thread(cfg.online)
+    check_loop_thread(cfg.online.cpu, cfg.online.priority)  # tried and undone, before connecting
     ensure_dir(out)
     plant = {k: v for k, v in cfg.plant.plant_kwargs().items() if k not in ("control_period", "nthread")}
     o = cfg.online
@@ -185,22 +185,6 @@ def _robot_arm(parsed: RobotURL, url: str, controller: TaskSpaceController, ckpt
     return arm
 
 
-def _check_loop_thread(o: OnlineConfig) -> None:
-    """``online.cpu`` and ``online.priority`` can be had here (tried and undone), before connecting."""
-    if o.cpu is not None and o.cpu not in os.sched_getaffinity(0):
-        raise ConfigError(f"online.cpu {o.cpu}: not a CPU this process may run on ({sorted(os.sched_getaffinity(0))})")
-    if o.priority is not None:
-        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(o.priority))
-        except OSError as exc:
-            raise ConfigError(
-                f"online.priority {o.priority}: SCHED_FIFO refused ({exc.strerror}); it needs CAP_SYS_NICE "
-                "or an rtprio limit (ulimit -r, /etc/security/limits.conf), as libfranka's realtime mode does"
-            ) from None
-        os.sched_setscheduler(0, policy, param)
-
-
 def _bring_up(
     bot: RobotInterface,
     controller: TaskSpaceController,
@@ -213,7 +197,7 @@ def _bring_up(
     recording says which step path ran)."""
     if abs(bot.period - controller.dt) > 1e-12:
         raise ConfigError(f"the controller steps dt = {controller.dt} s, the robot ticks every {bot.period} s")
-    o, spec = cfg.online, cfg.safety_spec()
+    o, spec = cfg.online, cfg.safety
     q0 = torch.as_tensor(bot.initial_q(), dtype=torch.float64).unsqueeze(0)
     p0, R0 = kin.forward_kinematics(q0)
     plan = plan_motion(
