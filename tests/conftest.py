@@ -186,3 +186,18 @@ def run_nnosc(*args) -> CliResult:
     finally:
         logger.handlers[:], logger.level, logger.propagate = saved
     return CliResult(code, out.getvalue(), err.getvalue())
+
+
+# a run command's tiny run: no kernel compilation, one 0.05 s pass, no TensorBoard (a row accepted by
+# mistake fails fast instead of training)
+FAST_CLI = [
+    "--quiet",
+    "--set",
+    "controller.compile=false",
+    "--set",
+    "warmup.seconds=0.05",
+    "--set",
+    "warmup.passes=1",
+    "--set",
+    "logging.tensorboard=false",
+]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import re
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,21 +22,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import run_nnosc
+from conftest import FAST_CLI, run_nnosc
 
 from torch_nnosc import errors
 
-FAST = [
-    "--quiet",
-    "--set",
-    "controller.compile=false",
-    "--set",
-    "warmup.seconds=0.05",
-    "--set",
-    "warmup.passes=1",
-    "--set",
-    "logging.tensorboard=false",
-]
+FAST = FAST_CLI
 MAX_LINE = 600  # characters: an error line quotes values, never unbounded text
 
 
@@ -64,6 +55,7 @@ class Cli:
     ckpt: Callable[[dict], object] | None = None
     raw: Callable[[bytes], bytes] | None = None  # the checkpoint's bytes, changed
     forbidden: tuple[str, ...] = ()
+    model: Callable[[Path], Path] | None = None  # writes a model file into the folder: {model}
 
 
 def train(*sets: str, needles: tuple[str, ...], **kw) -> Cli:
@@ -149,7 +141,9 @@ CLI_ROWS = {
     "zero-passes": train("warmup.passes=0", needles=("warmup.passes", "nothing to train")),
     "too-short-to-measure": train("warmup.seconds=0.0001", needles=("warmup.seconds", "too short")),
     "negative-noise": train("plant.noise_std=-1e-3", needles=("plant.noise_std", "non-negative")),
-    "period-not-a-multiple": train("plant.control_period=0.00033", needles=("control_period", "plant.timestep")),
+    "period-not-a-multiple": train(  # a physics step the user chose must divide the period (the model's is fitted)
+        "plant.control_period=0.00033", "plant.timestep=0.0002", needles=("control_period", "plant.timestep")
+    ),
     # config: the file itself
     "empty-file": yaml_file("", ("empty",)),
     "comments-only-file": yaml_file("# nothing here\n", ("top level must be a mapping",)),
@@ -238,6 +232,10 @@ CLI_ROWS = {
     "ckpt-foreign-pickle": evaluate(
         ckpt=_foreign, needles=("weights_only=True",), forbidden=("weights_only=False", "code ran", "\x1b")
     ),
+    "ckpt-plain-pickle": evaluate(  # not a torch file at all: torch's own warning must not leak
+        raw=lambda b: __import__("pickle").dumps({"a": 1}, protocol=4), needles=("weights_only=True",)
+    ),
+    "ckpt-pass-index-beyond-passes": evaluate(ckpt=_set(pass_index=5, passes=1), needles=("pass_index 5",)),
     "ckpt-numpy-array": evaluate(
         ckpt=lambda c: c.update(extra=np.zeros(3)), needles=("Python objects",), forbidden=("weights_only=False",)
     ),
@@ -283,7 +281,7 @@ CLI_ROWS = {
         ("identify", "--checkpoint", "{good}/last.pt", "--paths", "circle,spiral", *FAST), ("--paths", "spiral")
     ),
     "identify-out-is-its-checkpoint": Cli(
-        ("identify", "--checkpoint", "{ckpt}", "--out", "{ckpt}", *FAST), ("{ckpt}", "must not replace"), ckpt=_set()
+        ("identify", "--checkpoint", "{ckpt}", "--out", "{ckpt}", *FAST), ("{ckpt}", "is the --checkpoint"), ckpt=_set()
     ),
     "identify-out-in-a-file": Cli(
         ("identify", "--checkpoint", "{good}/last.pt", "--out", "{file}/x.pt", *FAST), ("{file}",)
@@ -356,6 +354,70 @@ CLI_ROWS = {
     "replay-missing-recording": Cli(
         ("replay", "{tmp}/none.arrows", "--checkpoint", "{good}/last.pt"), ("none.arrows",)
     ),
+    # issue 25: outputs of an earlier run, settings that could not take effect
+    "eval-json-of-an-earlier-run": Cli(
+        ("eval", "--checkpoint", "{good}/last.pt", "--out", "{tmp}/ev", "--json", "{file}", *FAST),
+        ("--json file", "{file}", "--overwrite"),
+    ),
+    "eval-out-of-another-run": Cli(
+        ("eval", "--checkpoint", "{good}/last.pt", "--out", "{good}", *FAST), ("folder of nnosc train",)
+    ),
+    "compare-json-of-an-earlier-run": compare("--json", "{file}", needles=("--json file", "--overwrite")),
+    "identify-out-over-a-pass-checkpoint": Cli(
+        ("identify", "--checkpoint", "{good}/last.pt", "--out", "{good}/pass_01.pt", *FAST),
+        ("pass_01.pt", "folder of nnosc train"),
+    ),
+    "eval-json-over-a-recording-even-with-overwrite": Cli(
+        (
+            "eval",
+            "--checkpoint",
+            "{good}/last.pt",
+            "--out",
+            "{tmp}/ev",
+            "--json",
+            "{tmp}/r.arrows",
+            "--overwrite",
+            *FAST,
+        ),
+        ("is a recording", "never replaced"),
+        model=lambda tmp: (tmp / "r.arrows").write_bytes(b"ARROW1") and tmp / "r.arrows",
+    ),
+    "model-with-a-nan-force-range": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("motor6", "not finite"),
+        model=lambda tmp: _puma_with_text(tmp, 'ctrlrange="-21.3 21.3"', 'ctrlrange="-21.3 nan"'),
+    ),
+    "compare-payload-after-the-run": compare(
+        "--payload", "1", "--payload-at", "5", needles=("plant.payload_at", "never be picked up")
+    ),
+    "compare-period-below-the-control-period": compare("--period", "1e-9", needles=("trajectory.period",)),
+    "huge-spread": train("controller.l_D={value: 300, spread: 1e308, seed: 0}", needles=("controller.l_D.spread",)),
+    # issue 24: a user's model file that lacks what a run needs (the sidecar gives it: docs/robots.md)
+    "model-without-torque-limits": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("no joint actuator drives j1", "torque_limit", "arm.nnosc.yaml"),
+        model=lambda tmp: _user_arm(tmp, effort=False, home=True),
+    ),
+    "model-without-home": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("no keyframe named 'home'", "home: [...]"),
+        model=lambda tmp: _user_arm(tmp),
+    ),
+    "model-with-a-singular-home": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("home is at a singularity",),
+        model=lambda tmp: _user_arm(tmp, home="straight"),
+    ),
+    "model-with-finger-joints": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("finger_left_joint", "lock"),
+        model=lambda tmp: _user_arm(tmp, fingers=True, home=True),
+    ),
+    "model-with-a-bad-sidecar-key": Cli(
+        ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
+        ("unknown robot fact 'torque_limits'",),
+        model=lambda tmp: _user_arm(tmp, sidecar="torque_limits: [1, 2]\n"),
+    ),
     "resume-truncated": Cli(
         ("train", "--resume", "--out", "{ckptdir}", "--quiet", "--set", "warmup.passes=2"),
         ("{ckptdir}/last.pt", "truncated or corrupt"),
@@ -384,6 +446,9 @@ def _materialise(row: Cli, tmp: Path, good: Path) -> tuple[list[str], dict[str, 
         path.write_bytes(row.raw(data) if row.raw is not None else data)
         values["ckpt"], values["ckptdir"] = str(path), str(folder)
 
+    if row.model is not None:
+        values["model"] = str(row.model(tmp))
+
     def fill(text: str) -> str:
         return re.sub(r"\{(\w+)\}", lambda m: values[m.group(1)], text)
 
@@ -391,6 +456,30 @@ def _materialise(row: Cli, tmp: Path, good: Path) -> tuple[list[str], dict[str, 
 
 
 MARKS = {"cuda-without-gpu": no_cuda}
+
+
+def _puma_with_text(tmp: Path, old: str, new: str) -> Path:
+    from torch_nnosc.model.robot import robot_path
+
+    text = robot_path("puma560").read_text()
+    assert old in text, old
+    path = tmp / "puma_edited.xml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _user_arm(tmp: Path, *, effort: bool = True, fingers: bool = False, home=None, sidecar: str = "") -> Path:
+    """A six-joint URDF of the kind a user brings (tests/arm_files.py), with a sidecar of ``home`` and
+    ``sidecar`` text when given."""
+    from arm_files import BENT_HOME, STRAIGHT_HOME, six_joint_urdf, write_sidecar
+
+    model = six_joint_urdf(tmp / "arm.urdf", fingers=fingers, effort=effort)
+    text = sidecar
+    if home:
+        text += f"home: {STRAIGHT_HOME if home == 'straight' else BENT_HOME}\n"
+    if text:
+        write_sidecar(model, text)
+    return model
 
 
 def _params(rows: dict):
@@ -439,7 +528,8 @@ def test_a_run_shorter_than_a_period_says_so_instead_of_nan(tmp_path):
 @pytest.mark.slow
 def test_a_saturating_run_is_not_reported_as_plain_ok(tmp_path):
     """Torque limits far below what the arm needs (and a divergence bound it cannot cross): nearly every
-    step saturates, the run stays finite and within its bound, and the pass line says so."""
+    step saturates, the run stays finite and within its bound, and it is "saturated", not ok: the pass
+    line says so, one error line gives the share, and the command exits 1 (tests/workflow/test_status.py)."""
     from torch_nnosc.model.robot import robot_path
 
     xml = robot_path("puma560").read_text()
@@ -449,9 +539,10 @@ def test_a_saturating_run_is_not_reported_as_plain_ok(tmp_path):
     model.write_text(weak)
     argv = ["train", "--robot", model, "--out", tmp_path / "w", *FAST, "--set", "warmup.seconds=0.3"]
     code, _, err = _run([*argv, "--set", "run.divergence_bound_m=10"])
-    assert code == 0 and "Traceback" not in err, err
+    assert code == 1 and "Traceback" not in err, err
     line = next(li for li in err.splitlines() if li.startswith("pass 1:"))
-    assert "ok; WARNING: the commanded torque saturated on" in line, line
+    assert line.rstrip().endswith(" %, saturated"), line
+    assert any(li.startswith("pass 1 saturated: the commanded torque saturated on") for li in err.splitlines()), err
 
 
 # --- the library table --------------------------------------------------------------------------------------
@@ -492,6 +583,12 @@ def _controller_rows():
         "target-velocity-nan": (lambda q, t: (q, _target(t, "xd_dot", nan)), errors.NonFiniteError, "xd"),
         "target-acceleration-inf": (lambda q, t: (q, _target(t, "xd_ddot", -inf)), errors.NonFiniteError, "xd"),
         "target-wrong-shape": (lambda q, t: (q, t._replace(p=t.p[:, :2])), errors.ShapeError, "p"),
+        "target-R-a-reflection": (lambda q, t: (q, t._replace(R=-t.R)), errors.ShapeError, "not a rotation matrix"),
+        "target-R-zeros": (
+            lambda q, t: (q, t._replace(R=torch.zeros_like(t.R))),
+            errors.ShapeError,
+            "not a rotation matrix",
+        ),
     }
 
 
@@ -569,7 +666,11 @@ def _plant_rows():
         "noise-per-joint-wrong-length": (lambda p: Plant(noise_std=[1e-5] * 5), errors.ConfigError, "noise_std"),
         "noise-negative": (lambda p: Plant(noise_std=-1e-5), errors.ConfigError, "noise_std"),
         "control-period-inf": (lambda p: Plant(control_period=inf), errors.ConfigError, "control_period"),
-        "control-period-not-a-multiple": (lambda p: Plant(control_period=3.3e-4), errors.ConfigError, "timestep"),
+        "control-period-not-a-multiple": (
+            lambda p: Plant(control_period=3.3e-4, timestep=2e-4),
+            errors.ConfigError,
+            "timestep",
+        ),
         "timestep-tiny": (lambda p: Plant(timestep=1e-9), errors.ConfigError, "physics steps"),
         "batch-zero": (lambda p: Plant(batch_size=0), errors.ConfigError, "batch_size"),
         "batch-huge": (lambda p: Plant(batch_size=10**9), errors.ConfigError, "batch_size"),
@@ -616,14 +717,81 @@ def test_bad_plant_input_raises_and_changes_no_state(plant, name, monkeypatch):
     assert q.shape == (1, 6)
 
 
-def _other_api_rows():
-    from torch_nnosc.control.networks import ThreeLayerNetwork
-    from torch_nnosc.control.trajectory import Circle
-    from torch_nnosc.model.robot import load_robot
-    from torch_nnosc.model.targets import TaskTarget
-    from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller
+def _puma_with(old: str, new: str) -> Path:
+    """A copy of the PUMA 560's model file with one attribute changed (in a fresh temporary folder)."""
+    from torch_nnosc.model.robot import robot_path
+
+    text = robot_path("puma560").read_text()
+    assert old in text, old
+    path = Path(tempfile.mkdtemp()) / "puma_edited.xml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _checkpoint_with(key: str, change) -> Path:
+    """A fresh observer checkpoint whose state ``key`` is replaced by ``change(tensor)``."""
+    from torch_nnosc.workflow.build import build_controller
+    from torch_nnosc.workflow.checkpoint import save_checkpoint
     from torch_nnosc.workflow.config import load_config
 
+    cfg = load_config("nn_observer", ["controller.compile=false"])
+    path = save_checkpoint(Path(tempfile.mkdtemp()) / "c.pt", build_controller(cfg), cfg, 0, 1)
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["state_dict"][key] = change(ckpt["state_dict"][key])
+    torch.save(ckpt, path)
+    return path
+
+
+def _user_arm_checkpoint(change) -> Path:
+    """A checkpoint of an arm loaded from a file, its ``robot_model`` record changed (``None``: removed)."""
+    import shutil
+
+    from torch_nnosc.model.robot import robot_path
+    from torch_nnosc.workflow.build import build_controller
+    from torch_nnosc.workflow.checkpoint import save_checkpoint
+    from torch_nnosc.workflow.config import load_config
+
+    folder = Path(tempfile.mkdtemp())
+    arm = folder / "arm.xml"
+    shutil.copy(robot_path("ur5e"), arm)
+    cfg = load_config("nn_observer", ["controller.compile=false"], robot=str(arm))
+    path = save_checkpoint(folder / "c.pt", build_controller(cfg), cfg, 0, 1)
+    ckpt = torch.load(path, weights_only=True)
+    if change is None:
+        ckpt["robot_model"] = None
+    else:
+        change(ckpt["robot_model"])
+    torch.save(ckpt, path)
+    return path
+
+
+def _gain_as_parameter():
+    """An observer controller whose l_D buffer was re-assigned as an nn.Parameter, then called."""
+    from torch_nnosc.control.controllers import NNObserverController
+    from torch_nnosc.model.targets import TaskTarget
+
+    c = NNObserverController()
+    q = torch.tensor(c.robot.keyframe("home"), dtype=torch.float64)
+    p, R = c.kinematics.forward_kinematics(q)
+    c.observer.l_D = torch.nn.Parameter(c.observer.l_D.clone())
+    return c(q, TaskTarget.hold(p, R))
+
+
+def _other_api_rows():
+    from torch_nnosc.control.controllers import LagrangianController, NNFilteredController, NNObserverController
+    from torch_nnosc.control.networks import ThreeLayerNetwork
+    from torch_nnosc.control.specs import ObserverGains
+    from torch_nnosc.control.stability import proposition_4_1
+    from torch_nnosc.control.trajectory import Circle
+    from torch_nnosc.model.dynamics import RigidBodyDynamics
+    from torch_nnosc.model.kinematics import Kinematics
+    from torch_nnosc.model.robot import load_robot
+    from torch_nnosc.model.targets import TaskTarget
+    from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller, save_checkpoint
+    from torch_nnosc.workflow.config import load_config
+    from torch_nnosc.workflow.identify import refit_output_layers
+
+    f64 = torch.float64
     nan = math.nan
     return {
         "circle-radius-nan": (lambda: Circle(torch.zeros(3), torch.eye(3), radius=nan), errors.ConfigError, "radius"),
@@ -657,6 +825,172 @@ def _other_api_rows():
             "p must be (3,) or (B, 3)",
         ),
         "hold-target-not-numbers": (lambda: TaskTarget.hold([0, 0, 0], "R"), errors.ShapeError, "must be numbers"),
+        "kinematics-not-a-robot": (lambda: Kinematics(3), errors.ModelFileError, "embedded robot's name"),
+        "kinematics-float16": (lambda: Kinematics("puma560", dtype=torch.float16), errors.ConfigError, "float16"),
+        "network-float16": (
+            lambda: ThreeLayerNetwork(3, 10, (6,), dtype=torch.float16),
+            errors.ConfigError,
+            "float16",
+        ),
+        "dynamics-on-meta": (lambda: RigidBodyDynamics(device="meta"), errors.DeviceError, "'meta'"),
+        "proposition-batch-zero": (
+            lambda: proposition_4_1(load_robot("puma560"), torch.zeros(1, 6), ObserverGains(), batch=0),
+            errors.ConfigError,
+            "batch",
+        ),
+        "save-checkpoint-not-a-controller": (
+            lambda: save_checkpoint(Path(tempfile.mkdtemp()) / "c.pt", "x", load_config(None), 0, 1),
+            errors.CheckpointError,
+            "must be a torch_nnosc controller",
+        ),
+        "load-config-unknown-robot": (
+            lambda: load_config(None, robot="nosuch"),
+            errors.ModelFileError,
+            "nosuch",
+        ),
+        "checkpoint-model-copy-tampered": (
+            lambda: load_checkpoint(_user_arm_checkpoint(lambda r: r.update(text=r["text"] + " "))),
+            errors.CheckpointError,
+            "does not match the sha256",
+        ),
+        "checkpoint-model-record-removed": (
+            lambda: load_checkpoint(_user_arm_checkpoint(None)),
+            errors.CheckpointError,
+            "no record of it",
+        ),
+        "controller-to-float16": (
+            lambda: NNObserverController().to(torch.float16),
+            errors.ConfigError,
+            "got torch.float16",
+        ),
+        "controller-half": (lambda: NNFilteredController().half(), errors.ConfigError, "got torch.float16"),
+        "controller-to-int32": (
+            lambda: LagrangianController().to(torch.int32),
+            errors.ConfigError,
+            "dtype must be torch.float32 or torch.float64",
+        ),
+        "controller-to-meta": (
+            lambda: NNObserverController().to("meta"),
+            errors.DeviceError,
+            "runs on 'cpu' or 'cuda'",
+        ),
+        "controller-gain-made-a-parameter": (
+            _gain_as_parameter,
+            errors.ConfigError,
+            "l_D was assigned an nn.Parameter",
+        ),
+        "observer-dt-breaks-euler": (
+            lambda: NNObserverController("puma560", dt=1.0),
+            errors.StabilityError,
+            "dt*(lD+Lambda2) = 360",
+        ),
+        "controller-dt-zero": (
+            lambda: LagrangianController(dt=0.0),
+            errors.ConfigError,
+            "control period dt must be positive",
+        ),
+        "controller-dt-text": (
+            lambda: NNFilteredController(dt="1ms"),
+            errors.ConfigError,
+            "control period dt must be a number",
+        ),
+        "hold-target-reflection": (
+            lambda: TaskTarget.hold(torch.zeros(3), torch.diag(torch.tensor([1.0, 1.0, -1.0]))),
+            errors.ShapeError,
+            "R is not a rotation matrix",
+        ),
+        "hold-target-zero-rotation": (
+            lambda: TaskTarget.hold(torch.zeros(3), torch.zeros(3, 3)),
+            errors.ShapeError,
+            "R is not a rotation matrix",
+        ),
+        "circle-start-not-a-rotation": (
+            lambda: Circle(torch.zeros(3), 5.0 * torch.eye(3)),
+            errors.ConfigError,
+            "start pose: R is not a rotation matrix",
+        ),
+        "robot-negative-damping": (
+            lambda: load_robot(_puma_with('damping="9.496868641825"', 'damping="-9.5"')),
+            errors.ModelFileError,
+            "joint 'joint2': damping must be finite and non-negative",
+        ),
+        "robot-negative-armature": (
+            lambda: load_robot(_puma_with('armature="2.324814845"', 'armature="-2.3"')),
+            errors.ModelFileError,
+            "joint 'joint2': armature must be finite and non-negative",
+        ),
+        "robot-negative-frictionloss": (
+            lambda: load_robot(_puma_with('armature="2.324814845"', 'armature="2.324814845" frictionloss="-1"')),
+            errors.ModelFileError,
+            "joint 'joint2': frictionloss must be finite and non-negative",
+        ),
+        "robot-infinite-mass": (
+            lambda: load_robot(_puma_with('mass="17.4"', 'mass="inf"')),
+            errors.ModelFileError,
+            "body 'link2': mass must be finite and non-negative",
+        ),
+        "robot-nan-body-position": (
+            lambda: load_robot(_puma_with('<body name="link3" pos="0.4318 0 0">', '<body name="link3" pos="nan 0 0">')),
+            errors.ModelFileError,
+            "body 'link3': position must be finite",
+        ),
+        "checkpoint-meta-tensor": (
+            lambda: load_checkpoint(
+                _checkpoint_with("networks.nets.g.W", lambda t: torch.empty_like(t, device="meta"))
+            ),
+            errors.CheckpointError,
+            "'networks.nets.g.W' is on the 'meta' device",
+        ),
+        "checkpoint-integer-tensor": (
+            lambda: load_controller(_checkpoint_with("observer.l_D", lambda t: t.to(torch.int32))),
+            errors.CheckpointError,
+            "'observer.l_D' has dtype torch.int32",
+        ),
+        "checkpoint-sparse-tensor": (
+            lambda: load_checkpoint(_checkpoint_with("networks.nets.M.V", lambda t: t.to_sparse())),
+            errors.CheckpointError,
+            "'networks.nets.M.V' is a torch.sparse_coo (sparse) tensor",
+        ),
+        "refit-target-a-string": (
+            lambda: refit_output_layers(torch.zeros(1, 5, 2, dtype=f64), torch.zeros(1, 5, 2, dtype=f64), "Y"),
+            errors.ShapeError,
+            "Y must be a torch.Tensor",
+        ),
+        "refit-features-numpy": (
+            lambda: refit_output_layers(
+                np.zeros((1, 5, 2)), torch.zeros(1, 5, 2, dtype=f64), torch.zeros(1, 5, 6, dtype=f64)
+            ),
+            errors.ShapeError,
+            "Phi_g must be a torch.Tensor",
+        ),
+        "refit-features-complex": (
+            lambda: refit_output_layers(
+                torch.zeros(1, 5, 2, dtype=f64),
+                torch.zeros(1, 5, 2, dtype=torch.complex128),
+                torch.zeros(1, 5, 6, dtype=f64),
+            ),
+            errors.ShapeError,
+            "Phi_tau must be torch.float32 or torch.float64, got torch.complex128",
+        ),
+        "refit-target-integer": (
+            lambda: refit_output_layers(
+                torch.zeros(1, 5, 2, dtype=f64),
+                torch.zeros(1, 5, 2, dtype=f64),
+                torch.zeros(1, 5, 6, dtype=torch.int64),
+            ),
+            errors.ShapeError,
+            "Y must be torch.float32 or torch.float64, got torch.int64",
+        ),
+        "refit-ridge-a-string": (
+            lambda: refit_output_layers(
+                torch.zeros(1, 5, 2, dtype=f64),
+                torch.zeros(1, 5, 2, dtype=f64),
+                torch.zeros(1, 5, 6, dtype=f64),
+                ridge="small",
+            ),
+            errors.ConfigError,
+            "ridge must be a number",
+        ),
     }
 
 

@@ -263,8 +263,8 @@ def _absolute(node: ast.Import | ast.ImportFrom) -> bool:
 
 
 def test_only_the_robot_and_the_simulation_import_mujoco_and_only_the_simulation_steps_it():
-    """The robot description (model/robot.py) compiles the model; sim/ is the only place that steps
-    MuJoCo."""
+    """The robot description (model/robot.py, with the sidecar's edits of the model in model/sidecar.py)
+    compiles the model; sim/ is the only place that steps MuJoCo."""
     importers, steppers = set(), set()
     for module, path in module_names(PACKAGE).items():
         tree = ast.parse(path.read_text())
@@ -276,7 +276,7 @@ def test_only_the_robot_and_the_simulation_import_mujoco_and_only_the_simulation
             if isinstance(node, ast.Attribute) and node.attr in ("mj_step", "mj_step1", "mj_step2", "rollout"):
                 steppers.add(module)
     in_sim = {m for m in importers | steppers if layer_of(m) == "sim"}
-    assert importers - in_sim == {"model.robot"}
+    assert importers - in_sim == {"model.robot", "model.sidecar", "model.mujoco_log"}
     assert "sim.plant" in importers
     assert steppers - in_sim == set() and "sim.plant" in steppers
 

@@ -29,6 +29,10 @@ __all__ = [
     "check_dtype",
     "check_device",
     "check_bool",
+    "ROTATION_TOLERANCE",
+    "rotation_defect",
+    "rotation_problem",
+    "check_rotation",
 ]
 
 TensorLike: TypeAlias = torch.Tensor | ArrayLike
@@ -239,3 +243,50 @@ def check_bool(value: object, name: str) -> bool:
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise ConfigError(f"{name} must be True or False, got {_short(value)}")
+
+
+# loose on purpose: a rotation typed with four decimals is ~2e-4 off RᵀR = I, while what this guards
+# against (zeros, a scaled matrix, a reflection, swapped axes) is off by 0.5 or more
+ROTATION_TOLERANCE = 1e-3
+
+
+def rotation_defect(R: torch.Tensor) -> torch.Tensor:
+    """How far each ``R (..., 3, 3)`` is from a rotation, ``(...)``: 0 for a rotation, NaN where R is
+    not finite. A rotation is the matrix equal to its cofactor matrix (columns ``c2 × c3``,
+    ``c3 × c1``, ``c1 × c2``) with ``‖R‖²_F = 3`` (then ``R Rᵀ = det R · I`` and ``det R = 1``), so the
+    defect is ``max |cof R − R| + |‖R‖²_F − 3|``: 2 for a reflection, 3 for zeros. A few tensor ops,
+    no Python per entry (the controllers' step runs it, compiled too)."""
+    cofactor = torch.linalg.cross(R.roll(-1, dims=-1), R.roll(-2, dims=-1), dim=-2)
+    return (cofactor - R).abs().amax(dim=(-2, -1)) + (R.square().sum(dim=(-2, -1)) - 3.0).abs()
+
+
+def rotation_problem(R: torch.Tensor) -> str:
+    """What is wrong with one ``R (3, 3)`` that :func:`rotation_defect` flags, in words (for messages)."""
+    R = R.detach().to("cpu", torch.float64)
+    if not bool(torch.isfinite(R).all()):
+        return "it holds NaN or Inf"
+    off = float((R.T @ R - torch.eye(3, dtype=torch.float64)).abs().max())
+    return f"max |RᵀR − I| = {off:.3g}, det R = {float(torch.linalg.det(R)):.3g} (a rotation has 0 and +1)"
+
+
+def check_rotation(R: object, name: str, *, error: type[Exception] = ShapeError) -> torch.Tensor:
+    """``R`` as a real floating tensor ``(..., 3, 3)`` of finite rotation matrices (``RᵀR = I`` and
+    ``det R = +1`` within :data:`ROTATION_TOLERANCE`), else ``error`` naming ``name`` and the first bad one."""
+    if not torch.is_tensor(R):
+        try:
+            R = torch.as_tensor(R, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError):
+            raise error(f"{name} must be a (3, 3) rotation matrix of numbers, got {_short(R)}") from None
+    if R.ndim < 2 or tuple(R.shape[-2:]) != (3, 3):
+        raise error(f"{name} must be a (3, 3) rotation matrix (or a batch of them), got shape {tuple(R.shape)}")
+    if not R.is_floating_point():
+        raise error(f"{name} must be a real floating-point tensor, got dtype {R.dtype}")
+    if R.device.type == "meta":
+        raise error(f"{name} is on the 'meta' device (it holds no values)")
+    flat = R.reshape(-1, 3, 3)
+    bad = ~(rotation_defect(flat) <= ROTATION_TOLERANCE)  # NaN counts as bad
+    if bool(bad.any()):
+        i = int(torch.nonzero(bad)[0])
+        where = f" (matrix {i} of {flat.shape[0]})" if flat.shape[0] > 1 else ""
+        raise error(f"{name} is not a rotation matrix{where}: {rotation_problem(flat[i])}")
+    return R

@@ -2,22 +2,49 @@
 
 :func:`atomic_write` writes to a temporary file in the target's folder, flushes and fsyncs it,
 renames it over the target and fsyncs the folder, so a crash, a kill or a full disk leaves either
-the old file or the new one, never a mix, and no temporary file behind. OS errors become
+the old file or the new one, never a mix. A temporary file is removed on every path Python sees;
+one a SIGKILL left behind carries its writer's host and pid in its name
+(``.NAME.HOST-PID.XXXX.tmp``) and is swept by the next :func:`ensure_dir` of its folder once
+that process is gone. OS errors become
 :class:`~torch_nnosc.errors.OutputError` naming the path.
+
+:func:`claim_outputs` is the one check every command makes of what it will write, before any work:
+never one of its inputs, never into another command's run folder, never over a checkpoint, and
+no file of an earlier run replaced unless the user passed ``--overwrite``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
+import socket
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 from torch_nnosc.errors import OutputError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "ensure_dir", "ensure_file_target", "cache_dir"]
+__all__ = [
+    "atomic_write",
+    "atomic_write_text",
+    "atomic_write_json",
+    "ensure_dir",
+    "ensure_file_target",
+    "cache_dir",
+    "claim_outputs",
+    "run_folder_kind",
+    "sweep_temporaries",
+]
+
+_TMP = re.compile(r"^\..+\.([0-9a-f]{8})-(\d+)\.[^.]+\.tmp$")  # .NAME.HOST-PID.XXXX.tmp, as atomic_write names them
+
+
+def _host() -> str:
+    """This machine, short: a folder shared over the network is swept only of this machine's files."""
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> Path:
@@ -25,7 +52,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
     path = Path(path)
     ensure_file_target(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_host()}-{os.getpid()}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
@@ -100,7 +127,42 @@ def ensure_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
         os.unlink(probe)
     except OSError as exc:
         raise OutputError(f"cannot write to {what} {path}: {exc.strerror or exc}") from None
+    sweep_temporaries(path)
     return path
+
+
+def sweep_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files of :func:`atomic_write` in ``folder`` whose writer is dead (a
+    SIGKILL or a power cut left them); a live process's are kept. Returns the removed paths."""
+    removed: list[Path] = []
+    host = _host()
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        match = _TMP.match(name)
+        if match is None or match.group(1) != host or _alive(int(match.group(2))):
+            continue
+        path = Path(folder) / name
+        try:
+            path.unlink()
+            removed.append(path)
+        except OSError:  # another sweeper was first, or the folder is read-only: nothing to do
+            pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # another user's process, or unknowable: keep its file
+    return True
 
 
 def ensure_file_target(path: str | os.PathLike, what: str = "output file") -> Path:
@@ -127,23 +189,97 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
-def refuse_replacing_inputs(
-    inputs: Mapping[str, str | os.PathLike | None], writes: Mapping[str, str | os.PathLike]
+# a folder another command made, by the files only that command writes (train's metrics.json is
+# told apart from eval's by the last.pt beside it), and the files of its results there
+_RUN_FOLDERS = (
+    ("nnosc train", ("last.pt",), re.compile(r"^(last\.pt|metrics\.json|pass_\d+\.pt)$")),
+    ("nnosc tune", ("study.db", "trials.csv"), re.compile(r"^(study\.db|best\.yaml|best\.json|trials\.csv)$")),
+    ("nnosc run", ("recording.arrows",), re.compile(r"^(recording\.arrows|metrics\.json|online_\w+\.png)$")),
+)
+
+
+def run_folder_kind(folder: str | os.PathLike) -> str | None:
+    """The command whose outputs ``folder`` holds (``"nnosc train"``, ``"nnosc tune"``, ``"nnosc run"``),
+    or ``None`` for any other folder."""
+    folder = Path(folder)
+    for command, markers, _ in _RUN_FOLDERS:
+        if any((folder / m).is_file() for m in markers):
+            return command
+    return None
+
+
+def _result_of(path: Path) -> str | None:
+    """The command whose results ``path`` is one of, in that command's run folder (else ``None``)."""
+    kind = run_folder_kind(path.parent)
+    for command, _, results in _RUN_FOLDERS:
+        if command == kind and results.match(path.name):
+            return command
+    return None
+
+
+def claim_outputs(
+    command: str,
+    inputs: Mapping[str, str | os.PathLike | None],
+    writes: Mapping[str, str | os.PathLike],
+    *,
+    overwrite: bool = False,
+    own: Collection[str | os.PathLike] = (),
+    checkpoints: Collection[str] = (),
 ) -> None:
-    """Before any work: refuse (:class:`OutputError`) a file the command would write that is one of
-    its inputs (the same file by path, link or hard link), or that holds another run's results (a
-    ``.pt`` checkpoint, the ``metrics.json`` beside a ``last.pt``).
+    """The one check of a command's outputs, before any work (:class:`OutputError`, exit 2).
+
+    Refused always: a file that is one of ``inputs`` (by path, symbolic or hard link) or would land
+    inside an input folder; one of another command's results in its run folder
+    (:func:`run_folder_kind`: train's checkpoints and metrics, tune's study, a run's recording); a
+    checkpoint (``.pt``) replaced by anything but a checkpoint; a recording (``.arrows``).
+    Refused unless ``overwrite``: any other file that exists already, except those in ``own`` (the
+    command's own earlier outputs that it continues, such as a resumed run's).
 
     Args:
-        inputs: ``{what: path}`` of the files the command reads (``None``: not given).
+        command: ``"nnosc eval"``, ...: whose outputs these are.
+        inputs: ``{what: path}`` of the files and folders the command reads (``None``: not given).
         writes: ``{what: path}`` of every file it would write.
+        overwrite: the user asked for earlier outputs to be replaced (``--overwrite``).
+        own: files the command may replace without ``overwrite``.
+        checkpoints: the keys of ``writes`` that are checkpoints.
     """
+    _refuse_inputs(inputs, writes)
+    kept = {_key(Path(p)) for p in own}
+    existing = [(what, Path(p)) for what, p in writes.items() if Path(p).is_file() and _key(Path(p)) not in kept]
+    for what, path in existing:
+        kind = _result_of(path)
+        if kind is not None and kind != command:
+            raise OutputError(f"{what} {path} would replace a result in a folder of {kind}: choose another output path")
+        if path.suffix == ".pt" and what not in checkpoints:
+            raise OutputError(f"{what} {path} is a checkpoint: {command} would replace it; choose another path")
+        if path.suffix == ".arrows":
+            raise OutputError(f"{what} {path} is a recording: a recording is never replaced; choose another path")
+    if existing and not overwrite:
+        what, path = existing[0]
+        more = f" (and {len(existing) - 1} more of its outputs)" if len(existing) > 1 else ""
+        raise OutputError(
+            f"{what} {path} exists{more}: {command} replaces no earlier output unless you pass --overwrite; "
+            "or choose another path"
+        )
+
+
+def _key(path: Path) -> str:
+    try:
+        return str(path.resolve())
+    except OSError:
+        return str(path.absolute())
+
+
+def _refuse_inputs(inputs: Mapping[str, str | os.PathLike | None], writes: Mapping[str, str | os.PathLike]) -> None:
+    """An output that is one of the inputs (the same file by path, link or hard link) or inside an
+    input folder: :class:`OutputError`."""
     given = {what: Path(path) for what, path in inputs.items() if path is not None and Path(path).is_file()}
+    folders = {what: Path(path) for what, path in inputs.items() if path is not None and Path(path).is_dir()}
     for out_what, out_path in writes.items():
         out = Path(out_path)
         for in_what, path in given.items():
             if _same(out, path):
                 raise OutputError(f"{out_what} {out} is the {in_what}: it would be overwritten; choose another path")
-        train_metrics = out.name == "metrics.json" and (out.parent / "last.pt").exists()
-        if out.is_file() and (out.suffix == ".pt" or train_metrics):
-            raise OutputError(f"{out_what} {out} holds another run's results (a checkpoint or train's metrics.json)")
+        for in_what, folder in folders.items():
+            if _key(out).startswith(_key(folder) + os.sep):
+                raise OutputError(f"{out_what} {out} is inside the {in_what} {folder}; choose another path")

@@ -105,6 +105,7 @@ run:
   divergence_bound_m: 0.1      # stop a robot whose position error exceeds this [m]
   stability_policy: raise      # forward-Euler products >= 1: raise | warn | ignore
   threads: 1                   # torch CPU threads (small tensors: 1 is fastest)
+  saturation_limit: 0.05       # a run saturated on more of its steps is not ok (1: check off)
 
 identify:                      # nnosc identify: logged runs, then a least-squares refit of ĝx and τ̂x
   paths: [circle, figure_eight, sweep]   # trajectories of the logged runs (adaptation on)

@@ -495,7 +495,8 @@ def test_python_m_torch_nnosc_help_and_the_console_script():
     assert proc.returncode == 0 and "usage: nnosc" in proc.stdout
     assert {"train", "eval", "compare"} <= set(re.findall(r"\w+", proc.stdout))
     assert (
-        "exit status: 0 ok, 1 a run diverged (replay: torques differ), 2 bad input, 3 internal error (a bug), "
+        "exit status: 0 ok, 1 a run diverged or saturated (replay: torques differ), 2 bad input, "
+        "3 internal error (a bug), "
         "4 a safety rule tripped (run), 5 the robot was lost or refused (run), 130 interrupted"
         in " ".join(proc.stdout.split())
     )  # argparse wraps the epilog

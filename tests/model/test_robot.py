@@ -405,10 +405,8 @@ def test_an_ee_site_naming_no_site_is_refused(tmp_path):
     path = _write(tmp_path, _arm_xml())
     with pytest.raises(ModelFileError, match="no site named 'tool'; sites in the model: ee"):
         load_robot(path, ee_site="tool")
-    with pytest.raises(
-        ModelFileError, match=r"no end-effector site \(ee or attachment_site\); sites in the model: tip"
-    ):
-        load_robot(_write(tmp_path, _arm_xml(site="tip"), name="tip.xml"))
+    # no site of the usual names: the one site deepest on the chain is the tool
+    assert load_robot(_write(tmp_path, _arm_xml(site="tip"), name="tip.xml")).ee_site == "tip"
     with pytest.raises(ModelFileError, match="no site named 'nope'"):
         load_robot("puma560", ee_site="nope")
 

@@ -498,7 +498,7 @@ def test_bad_inputs_raise_typed_errors():
     with pytest.raises(ShapeError, match=r"\(2, 6\)"):
         plant.step(np.zeros((3, 6)))
     with pytest.raises(ConfigError, match="control_period"):
-        Plant(1, control_period=0.0007)
+        Plant(1, control_period=0.0007, timestep=0.0005)  # a step the user chose must divide the period
     with pytest.raises(ConfigError, match="payload_mass"):
         Plant(1, payload_mass=-1.0)
     with pytest.raises(ConfigError, match="payload_offset"):

@@ -74,3 +74,28 @@ def test_robot_argument_matches_by_content_not_by_name(saved, tmp_path):
     other.write_text(_heavier(ARM))
     with pytest.raises(ConfigError, match="not .*other.xml"):
         check_robot_argument(ckpt, str(other), str(path))
+
+
+def test_a_checkpoint_carries_its_arms_sidecar(tmp_path):
+    """What the file lacked (the sidecar) is part of the arm: a changed sidecar is refused, and a
+    checkpoint whose files are gone runs on its copies of both."""
+    import shutil
+
+    from arm_files import BENT_HOME, six_joint_urdf, write_sidecar
+
+    from torch_nnosc.errors import CheckpointError
+    from torch_nnosc.workflow.build import build_controller
+    from torch_nnosc.workflow.checkpoint import load_controller, save_checkpoint
+    from torch_nnosc.workflow.config import load_config
+
+    arm = six_joint_urdf(tmp_path / "arm" / "arm.urdf") if (tmp_path / "arm").mkdir() is None else None
+    side = write_sidecar(arm, f"home: {BENT_HOME}\ntorque_limit: [70, 70, 70, 15, 15, 15]\n")
+    cfg = load_config("nn_observer", ["controller.compile=false"], robot=str(arm))
+    path = save_checkpoint(tmp_path / "c.pt", build_controller(cfg), cfg, 0, 1)
+    side.write_text(f"home: {BENT_HOME}\ntorque_limit: [90, 90, 90, 15, 15, 15]\n")
+    with pytest.raises(CheckpointError, match="its sidecar arm.nnosc.yaml differs"):
+        load_controller(path)
+    shutil.rmtree(tmp_path / "arm")
+    loaded = load_controller(path)
+    assert loaded.controller.robot.torque_limit.tolist() == [70, 70, 70, 15, 15, 15]
+    assert loaded.controller.robot.keyframe("home").tolist() == BENT_HOME

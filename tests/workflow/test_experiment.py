@@ -256,6 +256,7 @@ def test_table1_structure():
     assert {"max_pos_mm", "max_ori_deg", "rms_pos_mm", "passes", "measured", "status", "payload"} <= set(obs)
     assert len(obs["passes"]) == 1 and len(result["controllers"]["lagrangian"]["passes"]) == 0
     assert obs["measured"]["max_pos_mm"] == obs["max_pos_mm"]
+    assert obs["failed_pass"] is None and obs["status"] == obs["measured"]["status"] == "ok"
     assert json.loads(json.dumps(result))["controllers"]["lagrangian"]["type"] == "lagrangian"
     assert result["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
 

@@ -50,15 +50,19 @@ def _study(out: Path, name: str = "nn_observer"):
 
 class Recorder:
     """Stands in for :func:`evaluate_batch`: records each batch config and scores robot b by its own
-    per-robot ``controller.lambda_2`` (so a trial's value says which robot it was given)."""
+    per-robot ``controller.lambda_2`` (so a trial's value says which robot it was given). The hand-over's
+    re-runs (one robot, plain gains) are kept apart, in ``confirmations``, and are ok."""
 
     def __init__(self, diverge=()):
-        self.configs, self.diverge = [], set(diverge)
+        self.configs, self.confirmations, self.diverge = [], [], set(diverge)
 
     def __call__(self, cfg, progress=None):
-        self.configs.append(cfg)
         lam2 = cfg.controller.lambda_2
-        values = lam2.per_robot if isinstance(lam2, PerRobot) else [lam2] * cfg.run.batch_size
+        if not isinstance(lam2, PerRobot):
+            self.confirmations.append(cfg)
+            return [RobotResult(False, max_pos_mm=float(lam2))]
+        self.configs.append(cfg)
+        values = lam2.per_robot
         out = []
         for b, v in enumerate(values):
             index = sum(c.run.batch_size for c in self.configs[:-1]) + b
@@ -156,6 +160,7 @@ def test_a_batch_of_b_trials_is_one_config_and_each_trial_gets_its_own_robot(bas
     settings = TuneSettings(trials=7, batch=3, params=["lambda_1_trans", "lambda_2"])
     result = tune(base, settings, tmp_path, evaluate=rec, report=None)
     assert [c.run.batch_size for c in rec.configs] == [3, 3, 1]  # 7 trials: two batches of 3, then one
+    assert [c.run.batch_size for c in rec.confirmations] == [1]  # then the best trial alone, confirmed
     assert result.completed == 6 and result.failed == 1
     trials = {t.number: t for t in _study(tmp_path).trials}
     done = [t for t in trials.values() if t.state != TrialState.PRUNED]

@@ -9,7 +9,7 @@ gain search.
     nnosc tune    [--robot R] [--config FILE|PRESET] [--trials N] [--batch B] [--storage URL|FILE]
                   [--study NAME] [--out DIR] [--params NAME...] [--range NAME=LOW:HIGH]... [--set KEY=VALUE]...
 
-Exit status: 0 on success, 1 when a run diverged, 2 for bad input (config, checkpoint, model
+Exit status: 0 on success, 1 when a run diverged or saturated, 2 for bad input (config, checkpoint, model
 file, trajectory, an output that cannot be written: one line on stderr, no traceback), 130 when
 interrupted (Ctrl-C; the last good checkpoint stays).
 
@@ -32,7 +32,8 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from torch_nnosc.choices import ControllerType, EmbeddedRobot, TrajectoryShape, options
-from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NNOSCError, OutputError
+from torch_nnosc.cli.ignored import say_ignored_sets
+from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NNOSCError
 
 if TYPE_CHECKING:  # imported where used: `nnosc --help` loads neither
     from tqdm import tqdm
@@ -100,10 +101,12 @@ def _hparams(cfg, phase: str) -> dict:
     }
 
 
-def _compile_note(cfg) -> None:
-    """Say how the control step will run (the command's first line): compiled, or eagerly and why."""
+def _compile_note(cfg, args) -> None:
+    """The command's first lines, once its inputs are checked: how the control step will run
+    (compiled, or eagerly and why) and the ``--set`` keys it does not read."""
     from torch_nnosc.compiled.kernel import availability
 
+    say_ignored_sets(args)
     if not cfg.controller.compile:  # asked for: nothing to say
         return
     ok, why = availability(cfg.run.device)
@@ -142,6 +145,23 @@ def _stability_note(exp) -> None:
     log.info(report.summary())
 
 
+def _model_inputs(robot: str | None) -> dict[str, str | None]:
+    """A ``--robot`` model file and its sidecar, as inputs no output may replace."""
+    if robot is None:
+        return {}
+    from torch_nnosc.model.sidecar import sidecar_path
+
+    return {"--robot model file": robot, "--robot's sidecar": str(sidecar_path(Path(robot)))}
+
+
+def _friction_note(robot, friction: bool) -> None:
+    """The joint friction the simulated arm applies (from its file, sidecar and robot facts), or none."""
+    if friction:
+        log.info("simulated joint friction of %s: %s", robot.name, robot.friction_summary())
+    else:
+        log.info("simulated joint friction of %s: none (plant.friction = false)", robot.name)
+
+
 # --- train --------------------------------------------------------------------------------------
 def cmd_train(args) -> int:
     """``nnosc train``: the warm-up passes of a new run, or of the run saved in ``--out`` (``--resume``),
@@ -151,7 +171,7 @@ def cmd_train(args) -> int:
 
     run = _resumed_run(args) if args.resume else _new_run(args)
     cfg, out = run.cfg, run.out
-    _compile_note(cfg)  # the first line: compiled, or eagerly and why
+    _compile_note(cfg, args)  # the first line: compiled, or eagerly and why
     ensure_dir(out)
     exp = Experiment(cfg, run.controller)
     if run.rng is not None:
@@ -162,6 +182,9 @@ def cmd_train(args) -> int:
     if run.start:
         log.info("resuming %s from %s after pass %d of %d", cfg.name, out / "last.pt", run.start, cfg.warmup.passes)
     _stability_note(exp)
+    _friction_note(exp.plant.robot, cfg.plant.friction)
+    if args.overwrite and not args.resume:  # only now: every check (trajectory, gains, model) has passed
+        _clear_previous_run(out)
     logger = _train_logger(cfg, out, run.start * exp.steps_per_pass if run.start else None)
     bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
     log.info(
@@ -174,7 +197,7 @@ def cmd_train(args) -> int:
         out,
     )
     wall0 = time.perf_counter()
-    on_pass = _checkpoint_writer(exp, out, run.history, bar)
+    on_pass = _checkpoint_writer(exp, out, run.history, bar, run.start)
     try:
         _graceful_interrupts(args)  # from here Ctrl-C keeps the last good checkpoint and says which it is
         records = exp.warmup(
@@ -189,6 +212,7 @@ def cmd_train(args) -> int:
     finally:
         bar.close()
     _close_training(logger, cfg, out, run.history, wall0)
+    # a saturated pass (checkpoint saved) is not ok either: exit 1, like a diverged one
     return EXIT_OK if all(r.metrics.status == "ok" for r in records) else EXIT_DIVERGED
 
 
@@ -210,11 +234,40 @@ def _new_run(args) -> _TrainRun:
 
     cfg = load_config(args.config, args.set, robot=args.robot)
     out = Path(args.out) if args.out else Path("runs") / cfg.name
-    if (out / "last.pt").exists():
-        raise ConfigError(f"{out / 'last.pt'} exists: use --resume to continue it or --out for a new folder")
+    if (out / "last.pt").exists() and not args.overwrite:
+        raise ConfigError(
+            f"{out / 'last.pt'} exists: use --resume to continue it, --out for a new folder or --overwrite to "
+            "start it again"
+        )
     if cfg.warmup.passes < 1:
         raise ConfigError(f"warmup.passes: {cfg.warmup.passes}: nothing to train (at least 1)")
+    _claim_train_outputs(args, cfg, out, own=())
     return _TrainRun(cfg, out, None, 0, [], None)
+
+
+def _train_writes(cfg: ExperimentConfig, out: Path) -> dict[str, Path]:
+    names = ["last.pt", "metrics.json", *(f"pass_{i + 1:02d}.pt" for i in range(cfg.warmup.passes))]
+    return {f"{name} in --out": out / name for name in names}
+
+
+def _claim_train_outputs(args, cfg: ExperimentConfig, out: Path, own) -> None:
+    from torch_nnosc._io import claim_outputs
+
+    inputs = {"--config": args.config, **_model_inputs(args.robot)}
+    writes = _train_writes(cfg, out)
+    checkpoints = [what for what in writes if what.endswith(".pt in --out")]
+    claim_outputs("nnosc train", inputs, writes, overwrite=args.overwrite, own=own, checkpoints=checkpoints)
+
+
+def _clear_previous_run(out: Path) -> None:
+    """``train --overwrite``: the earlier run's checkpoints, metrics and TensorBoard events go, so that
+    nothing of it is mixed with the new run (a pass file it had beyond the new run's passes)."""
+    events = (out / "tb").glob("events.out.tfevents.*")
+    doomed = [p for p in (out / "last.pt", out / "metrics.json", *out.glob("pass_*.pt"), *events) if p.is_file()]
+    for path in doomed:
+        path.unlink()
+    if doomed:
+        log.info("--overwrite: removed the earlier run's files in %s", out)
 
 
 def _resumed_run(args) -> _TrainRun:
@@ -235,17 +288,15 @@ def _resumed_run(args) -> _TrainRun:
             f"--resume: no checkpoint {out / 'last.pt'} to resume (no pass has finished in {out} yet: "
             "start the run again without --resume)"
         )
-    controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set)
-    if args.robot is not None:
-        from torch_nnosc.workflow.checkpoint import check_robot_argument
-
-        check_robot_argument(ckpt, args.robot, str(out / "last.pt"))
+    controller, ckpt, cfg = load_controller(out / "last.pt", adapt=None, overrides=args.set, model_file=args.robot)
     start = int(ckpt["pass_index"]) + 1
     if start >= cfg.warmup.passes:
         raise ConfigError(
             f"warmup.passes: {out / 'last.pt'} has done {start} of warmup.passes = {cfg.warmup.passes}: "
             f"nothing to resume (--set warmup.passes=N with N > {start} adds passes)"
         )
+    # the run continues in its own folder: its files are its own, those of later passes included
+    _claim_train_outputs(args, cfg, out, own=_train_writes(cfg, out).values())
     return _TrainRun(cfg, out, controller, start, list(ckpt.get("metrics") or []), ckpt.get("plant_rng"))
 
 
@@ -257,10 +308,12 @@ def _train_logger(cfg: ExperimentConfig, out: Path, purge_step: int | None) -> R
 
 
 def _checkpoint_writer(
-    exp: Experiment, out: Path, history: list[dict[str, Any]], bar: _Bar
+    exp: Experiment, out: Path, history: list[dict[str, Any]], bar: _Bar, start: int
 ) -> Callable[[int, RunRecord], None]:
-    """``on_pass(i, record)`` of the warm-up: the pass's line and ``metrics.json``, and for a good pass
-    ``last.pt`` and ``pass_XX.pt`` (a diverged pass's weights are not saved)."""
+    """``on_pass(i, record)`` of the warm-up: the pass's line and ``metrics.json``, and for a finite pass
+    (ok or saturated) ``last.pt`` and ``pass_XX.pt`` (a diverged pass's weights are not saved), written
+    before ``metrics.json``, whose ``last_pt_pass`` names the pass ``last.pt`` holds; a pass that is
+    not ok gets one error line with its reason."""
     from torch_nnosc._io import atomic_write_json
     from torch_nnosc._machine import describe
     from torch_nnosc.workflow.checkpoint import save_checkpoint
@@ -269,12 +322,29 @@ def _checkpoint_writer(
     cfg = exp.cfg
     machine = describe()  # the passes' maxima depend on the CPU (README, "On the printed digits")
 
+    saved: dict[str, int | None] = {"pass": start or None}  # the pass last.pt holds (1-based)
+
     def on_pass(i: int, rec: RunRecord) -> None:
         bar.close()
         history.append(rec.metrics.to_dict())
-        atomic_write_json(out / "metrics.json", {"config": config_to_dict(cfg), "passes": history, "machine": machine})
         log.info(_metrics_line(i, rec.metrics))
-        if rec.metrics.status != "ok":  # keep the last good checkpoint; the diverged weights are not saved
+        if rec.metrics.status != "diverged":  # a saturated pass is finite: its weights are kept (--resume)
+            rng_state = exp.plant.rng_state()
+            # last.pt first: whenever any checkpoint of this pass exists, last.pt (what --resume reads)
+            # holds it; metrics.json last, so that it never lists a good pass last.pt does not hold
+            save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+            save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
+            saved["pass"] = i + 1
+        summary = {"config": config_to_dict(cfg), "passes": history, "last_pt_pass": saved["pass"], "machine": machine}
+        atomic_write_json(out / "metrics.json", summary)
+        if rec.metrics.status == "saturated":  # not ok (exit 1), but its weights are saved
+            log.error(
+                "pass %d saturated: %s; the warm-up stops here, its weights are in %s",
+                i + 1,
+                rec.metrics.message,
+                out / "last.pt",
+            )
+        elif rec.metrics.status != "ok":  # keep the last good checkpoint; the diverged weights are not saved
             log.error(
                 "pass %d %s: %s; last good checkpoint: %s",
                 i + 1,
@@ -282,11 +352,6 @@ def _checkpoint_writer(
                 rec.metrics.message,
                 out / "last.pt" if (out / "last.pt").exists() else "none",
             )
-            return
-        rng_state = exp.plant.rng_state()
-        # last.pt first: whenever any checkpoint of this pass exists, last.pt (what --resume reads) holds it
-        save_checkpoint(out / "last.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
-        save_checkpoint(out / f"pass_{i + 1:02d}.pt", exp.controller, cfg, i, cfg.warmup.passes, history, rng_state)
 
     return on_pass
 
@@ -328,17 +393,17 @@ def _model_line(label: str, e: dict) -> None:
     )
 
 
-def _refuse_eval_outputs(ckpt_path: Path, out: Path, json_path: Path | None) -> None:
-    """Nothing eval writes replaces its checkpoint or another command's results."""
-    from torch_nnosc._io import refuse_replacing_inputs
+def _claim_eval_outputs(args, ckpt_path: Path, out: Path, json_path: Path | None) -> None:
+    """Nothing eval writes replaces its checkpoint, another command's results or (without
+    ``--overwrite``) an earlier eval's."""
+    from torch_nnosc._io import claim_outputs
+    from torch_nnosc.workflow.plots import RUN_FIGURES
 
-    if (out / "last.pt").is_file() and (out / "metrics.json").is_file():
-        raise OutputError(
-            f"--out {out} is a folder of nnosc train (last.pt, metrics.json): eval would replace its metrics.json; "
-            "choose another --out (default: <checkpoint folder>/eval)"
-        )
-    writes = {"metrics.json in --out": out / "metrics.json", **({"--json file": json_path} if json_path else {})}
-    refuse_replacing_inputs({"--checkpoint": ckpt_path}, writes)
+    writes = {f"{name} in --out": out / name for name in ("metrics.json", *RUN_FIGURES)}
+    if json_path is not None:
+        writes["--json file"] = json_path
+    inputs = {"--checkpoint": ckpt_path, **_model_inputs(args.robot)}
+    claim_outputs("nnosc eval", inputs, writes, overwrite=args.overwrite)
 
 
 def cmd_eval(args) -> int:
@@ -352,13 +417,14 @@ def cmd_eval(args) -> int:
     ckpt_path = Path(args.checkpoint)
     out = Path(args.out) if args.out else ckpt_path.parent / "eval"
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
-    _refuse_eval_outputs(ckpt_path, out, json_path)
+    _claim_eval_outputs(args, ckpt_path, out, json_path)
     controller, live, ckpt, cfg = _eval_controllers(args, ckpt_path)
-    _compile_note(cfg)  # the first line: compiled, or eagerly and why
-    beside = live is not None
     ensure_dir(out)
+    _compile_note(cfg, args)  # the first line: compiled, or eagerly and why
+    beside = live is not None
     exp = Experiment(cfg, controller)
     exp_live = Experiment(cfg, live) if live is not None else None
+    _friction_note(exp.plant.robot, cfg.plant.friction)
     logger = TensorBoardLogger(out / "tb") if cfg.logging.tensorboard else NullLogger()
     bar = _Bar(cfg.logging.progress and not args.quiet, cfg.plant.control_period)
     log.info(
@@ -392,7 +458,8 @@ def cmd_eval(args) -> int:
         atomic_write_json(json_path, metrics)
     figures = save_run_figures(rec, out, f"{cfg.name}, measured run" + (" (frozen weights)" if args.no_adapt else ""))
     log.info("wrote %s and %s in %s", out / "metrics.json", ", ".join(p.name for p in figures), out)
-    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED  # the comparison run's divergence is logged above
+    # a saturated run is not ok (exit 1); the comparison run's failure is logged above, not counted
+    return EXIT_OK if m.status == "ok" else EXIT_DIVERGED
 
 
 def _eval_controllers(
@@ -402,15 +469,13 @@ def _eval_controllers(
     beside a frozen learning controller (else ``None``), the checkpoint and its config."""
     from torch_nnosc.workflow.checkpoint import load_controller
 
-    controller, ckpt, cfg = load_controller(ckpt_path, adapt=not args.no_adapt, overrides=args.set)
-    if args.robot is not None:
-        from torch_nnosc.workflow.checkpoint import check_robot_argument
-
-        check_robot_argument(ckpt, args.robot, str(ckpt_path))
+    controller, ckpt, cfg = load_controller(
+        ckpt_path, adapt=not args.no_adapt, overrides=args.set, model_file=args.robot
+    )
     # frozen weights are reported beside an adaptive run of the same weights (what freezing costs),
     # loaded now so that both runs see the same file
     beside = args.no_adapt and cfg.controller.type != "lagrangian"
-    live = load_controller(ckpt_path, adapt=True, overrides=args.set)[0] if beside else None
+    live = load_controller(ckpt_path, adapt=True, overrides=args.set, model_file=args.robot)[0] if beside else None
     return controller, live, ckpt, cfg
 
 
@@ -475,7 +540,7 @@ def _eval_summary(
 
 # --- identify -----------------------------------------------------------------------------------
 def cmd_identify(args) -> int:
-    from torch_nnosc._io import atomic_write_json, ensure_file_target
+    from torch_nnosc._io import atomic_write_json, claim_outputs, ensure_file_target
     from torch_nnosc.workflow.checkpoint import load_checkpoint
     from torch_nnosc.workflow.identify import identify
 
@@ -486,6 +551,13 @@ def cmd_identify(args) -> int:
         raise ConfigError(
             f"--json {json_path}: would replace {'--out' if json_path.resolve() == out.resolve() else '--checkpoint'}"
         )
+    claim_outputs(
+        "nnosc identify",
+        {"--checkpoint": ckpt_path, **_model_inputs(args.robot)},
+        {"--out checkpoint": out, **({"--json file": json_path} if json_path else {})},
+        overwrite=args.overwrite,
+        checkpoints=["--out checkpoint"],
+    )
     if args.robot is not None:
         from torch_nnosc.workflow.checkpoint import check_robot_argument
 
@@ -494,7 +566,7 @@ def cmd_identify(args) -> int:
 
     def ready(cfg) -> None:  # everything is checked: from here Ctrl-C stops cleanly, writing nothing
         bar.enabled, bar.dt = cfg.logging.progress and not args.quiet, cfg.plant.control_period
-        _compile_note(cfg)
+        _compile_note(cfg, args)
         _graceful_interrupts(args)
 
     try:
@@ -535,10 +607,15 @@ def cmd_compare(args) -> int:
 
     json_path = ensure_file_target(args.json, "--json file") if args.json else None
     if json_path is not None:
-        from torch_nnosc._io import refuse_replacing_inputs
+        from torch_nnosc._io import claim_outputs
 
         inputs = {f"--config {path}": path for path in args.config or []}
-        refuse_replacing_inputs({**inputs, "--robot model file": args.robot}, {"--json file": json_path})
+        claim_outputs(
+            "nnosc compare",
+            {**inputs, **_model_inputs(args.robot)},
+            {"--json file": json_path},
+            overwrite=args.overwrite,
+        )
     shortcuts = (
         ("passes", "warmup.passes"),
         ("seconds", "warmup.seconds"),
@@ -554,19 +631,28 @@ def cmd_compare(args) -> int:
         value = getattr(args, attr)
         if value is not None:
             overrides.append(f"{key}={list(value) if isinstance(value, list) else value}")
-    files = {}  # controller type -> a config file that replaces that type's preset
+    files, paths = {}, {}  # controller type -> a config file that replaces that type's preset, and its path
     for path in args.config or []:
         cfg = load_config(path, overrides, robot=args.robot)
         if cfg.controller.type in files:
             raise ConfigError(f"--config {path}: a second {cfg.controller.type} config (one per controller type)")
-        files[cfg.controller.type] = cfg
+        files[cfg.controller.type], paths[cfg.controller.type] = cfg, path
+    if args.all and not files:
+        log.warning("--all without --config: all three presets run anyway; it has no effect")
     names = args.controllers or (list(files) if files and not args.all else list(PRESETS))
+    for kind in set(files) - set(names):
+        log.warning(
+            "--config %s is a %s config, which --controllers %s does not run; it has no effect",
+            paths[kind],
+            kind,
+            " ".join(names),
+        )
     configs = {}
     for name in names:
         cfg = files.get(name) or load_config(name, overrides, robot=args.robot)
         cfg.logging.tensorboard = False
         configs[name] = cfg
-    _compile_note(configs[names[0]])  # the first line: compiled, or eagerly and why
+    _compile_note(configs[names[0]], args)  # the first line: compiled, or eagerly and why
     bar = _Bar(not args.quiet, configs[names[0]].plant.control_period)
     wall0 = time.perf_counter()
 
@@ -586,7 +672,12 @@ def cmd_compare(args) -> int:
     if json_path is not None:
         atomic_write_json(json_path, result)
         log.info("wrote %s", json_path)
-    return EXIT_OK if all(r["status"] == "ok" for r in result["controllers"].values()) else EXIT_DIVERGED
+    failed = {name: r for name, r in result["controllers"].items() if r["status"] != "ok"}
+    for name, r in failed.items():  # the reason under the table: a row that is not ok is exit 1
+        k = r.get("failed_pass")
+        where = f"warm-up pass {k} {r['status']} (no measured run)" if k else f"the measured run {r['status']}"
+        log.error("%s: %s: %s", name, where, r.get("message") or "no message")
+    return EXIT_DIVERGED if failed else EXIT_OK
 
 
 # --- tune ---------------------------------------------------------------------------------------
@@ -611,15 +702,11 @@ def cmd_tune(args) -> int:
         seed=args.seed,
         params=args.params,
         ranges=ranges,
+        confirm_seconds=args.confirm_seconds,
     )
     out = Path(args.out) if args.out else Path("runs") / f"tune_{cfg.name}"
-    from torch_nnosc._io import refuse_replacing_inputs
-    from torch_nnosc.workflow.tune import OUTPUT_FILES
-
-    refuse_replacing_inputs(
-        {"--config": args.config, "--robot model file": args.robot}, {f"{n} in --out": out / n for n in OUTPUT_FILES}
-    )
-    _compile_note(cfg)
+    _claim_tune_outputs(args, cfg, out)
+    _compile_note(cfg, args)
     from torch_nnosc.workflow import experiment  # noqa: F401 - the imports done, a Ctrl-C from here on is handled by tune()
     from torch_nnosc.workflow.tune import _optuna
 
@@ -656,8 +743,56 @@ def cmd_tune(args) -> int:
         result.best_value,
         ", ".join(f"{k} = {v:.4g}" for k, v in result.best_params.items()),
     )
+    conf = result.confirmation
+    if result.handed_over is not None and result.handed_over != result.best_number:
+        log.info("best.yaml holds trial %d: the best trial whose confirmation is ok", result.handed_over)
     log.info("wrote %s in %s; rerun the same command to add trials", ", ".join(p.name for p in result.files), out)
+    if conf.get("status") == "none confirmed":  # nothing handed over: the search's result is not usable as is
+        log.error(
+            "no trial handed over: re-run at %d warm-up passes + the measured run of %g s, %s; best.yaml %s; "
+            "the runs are in %s",
+            conf["passes"],
+            conf["seconds"],
+            ", ".join(f"trial {r['trial']} {r['status']}" for r in conf["runs"]),
+            conf.get("best_yaml", "not written"),
+            out / "best.json",
+        )
+        return EXIT_DIVERGED
     return EXIT_OK if result.completed else EXIT_DIVERGED
+
+
+def _claim_tune_outputs(args, cfg: ExperimentConfig, out: Path) -> None:
+    """tune's outputs: never its inputs; an earlier search's files replaced only when they are this
+    study's (it goes on) or with ``--overwrite``."""
+    from torch_nnosc._io import claim_outputs
+    from torch_nnosc.workflow.tune import OUTPUT_FILES
+
+    writes = {f"{n} in --out": out / n for n in OUTPUT_FILES}
+    inputs = {"--config": args.config, **_model_inputs(args.robot), "--storage": _storage_file(args.storage)}
+    own = writes.values() if _same_study(out, args.study or cfg.name, args.storage) else ()
+    claim_outputs("nnosc tune", inputs, writes, overwrite=args.overwrite, own=own)
+
+
+def _storage_file(storage: str | None) -> str | None:
+    """The file an Optuna storage URL or journal path names (``None`` for a server or none)."""
+    if storage is None:
+        return None
+    if storage.startswith("sqlite:///"):
+        return storage[len("sqlite:///") :]
+    return None if "://" in storage else storage
+
+
+def _same_study(out: Path, study: str, storage: str | None) -> bool:
+    """Whether the outputs in ``out`` are those of the study this search continues: ``best.json``
+    names it, or (no trial completed yet) the default storage ``out/study.db`` holds them."""
+    import json
+
+    try:
+        return json.loads((out / "best.json").read_text()).get("study") == study
+    except FileNotFoundError:
+        return storage is None and (out / "study.db").is_file()
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _paths(text: str) -> list[str]:
@@ -725,7 +860,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="nnosc",
         description="NN adaptive operational-space control of a simulated arm "
         "(Soewandito, Oetomo & Ang 2010): PUMA 560, UR5e, Panda or your own MJCF/URDF.",
-        epilog="exit status: 0 ok, 1 a run diverged (replay: torques differ), 2 bad input, 3 internal error (a bug), "
+        epilog="exit status: 0 ok, 1 a run diverged or saturated (replay: torques differ), 2 bad input, "
+        "3 internal error (a bug), "
         "4 a safety rule tripped (run), 5 the robot was lost or refused (run), 130 interrupted",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
@@ -759,6 +895,11 @@ def _common_options() -> _Parser:
         help=f"{' | '.join(robots)} | path/to/model.xml|.urdf (default: the config's, puma560)",
     )
     common.add_argument("--quiet", action="store_true", help="no progress bars")
+    common.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the outputs of an earlier run at the same paths (default: refused; inputs are never replaced)",
+    )
     return common
 
 
@@ -820,6 +961,7 @@ def _add_replay(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> No
     r.add_argument("--checkpoint", required=True, help="the checkpoint the recording was made with")
     r.add_argument("--out", help="folder for the run's figures and replay_torque.png (default: <recording>-replay)")
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument("--overwrite", action="store_true", help="replace an earlier replay's figures in --out")
     r.set_defaults(func=cmd_replay)
 
 
@@ -900,7 +1042,9 @@ def _add_tune(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None
         description="Search the controller's gains with Optuna: each batch of B candidates runs as one batch of "
         "B robots (warm-up passes, then the measured run; default 2 passes of 10 s, change with --set "
         "warmup.passes=N --set warmup.seconds=S); a candidate that violates the forward-Euler stability "
-        "products is never simulated. The study persists in --storage: rerun the same command to add trials.",
+        "products is never simulated. The study persists in --storage: rerun the same command to add trials. "
+        "best.yaml is written after the search, for the best trial whose re-run at the base config's own lengths "
+        "(or --confirm-seconds) is ok.",
     )
     u.add_argument(
         "--config",
@@ -918,7 +1062,11 @@ def _add_tune(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None
     u.add_argument("--study", metavar="NAME", help="study name (default: the config's name)")
     u.add_argument("--out", metavar="DIR", help="output folder (default runs/tune_<name>)")
     u.add_argument(
-        "--params", nargs="+", metavar="NAME", help="search only these parameters (default: all of the controller's)"
+        "--params",
+        nargs="+",
+        metavar="NAME",
+        help="search only these parameters (default: all of the controller's, and for a redundant arm the "
+        "posture gains' factors posture_Kp_scale, posture_Kv_scale)",
     )
     u.add_argument(
         "--range",
@@ -927,7 +1075,27 @@ def _add_tune(sub: argparse._SubParsersAction[_Parser], common: _Parser) -> None
         default=[],
         help="change a parameter's search range; repeatable",
     )
-    u.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+
+    def seed(text: str) -> int:
+        """``--seed``: an integer in the sampler's range, by the library's own rule (``check_seed``)."""
+        from torch_nnosc.errors import TuneError
+        from torch_nnosc.workflow.tune import check_seed
+
+        try:
+            return check_seed(int(text))
+        except ValueError as exc:  # int() of a non-number, or TuneError (a ValueError) out of range
+            message = str(exc) if isinstance(exc, TuneError) else f"expected an integer, got {text!r}"
+            raise argparse.ArgumentTypeError(message.removeprefix("--seed ")) from None
+
+    u.add_argument("--seed", type=seed, default=0, help="sampler seed, 0 to 2**32 - 1 (default 0)")
+    u.add_argument(
+        "--confirm-seconds",
+        type=_non_negative_float,
+        metavar="S",
+        help="before best.yaml is written, re-run the best trial (up to 3, best first, until one is ok) with "
+        "warm-up passes and a measured run of S s each (default: the base config's warm-up, as nnosc train + "
+        "nnosc eval of best.yaml run it; 0: no re-run)",
+    )
     u.set_defaults(func=cmd_tune)
 
 
@@ -1003,7 +1171,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str]) -> int:
     with _Interrupts("nnosc"):
-        args = _parser().parse_args(argv)
+        parser = _parser()
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # said as the sub-command's own errors are: "nnosc replay: error: ... (see nnosc replay --help)"
+            prog = f"nnosc {args.command}"
+            _Parser(prog=prog).error(f"unrecognized arguments: {' '.join(extra)}")
     args.argv = argv
     _configure_logging(args.verbose)
     try:

@@ -36,11 +36,13 @@ def _format_timing(timing: dict[str, dict[str, Any]]) -> list[str]:
 
 def cmd_run(args) -> int:
     """``nnosc run``: connect, hold, move to the start, track, ramp down; metrics, figures, recording."""
+    from torch_nnosc.cli.ignored import say_ignored_sets
     from torch_nnosc.errors import RobotError
     from torch_nnosc.workflow.online import run_online_checkpoint
 
     # Ctrl-C before the loop (loading, compiling) ends the command at once, as at every start-up
     # (torque control has not started yet); the loop then installs its own handler, which ramps down
+    say_ignored_sets(args)
     try:
         report = run_online_checkpoint(
             args.checkpoint,
@@ -51,6 +53,7 @@ def cmd_run(args) -> int:
             record=args.record,
             adapt=not args.no_adapt,
             overrides=args.set,
+            overwrite=args.overwrite,
         )
     except RobotError as exc:
         print(f"nnosc run: robot error: {exc}", file=sys.stderr)
@@ -90,7 +93,7 @@ def cmd_replay(args) -> int:
     """``nnosc replay``: re-run the controller on a recording; the largest torque difference."""
     from torch_nnosc.workflow.replay import replay
 
-    report = replay(args.file, args.checkpoint, out_dir=args.out)
+    report = replay(args.file, args.checkpoint, out_dir=args.out, overwrite=args.overwrite)
     tail = "" if report.complete else " (the recording ends without its end marker: the run was cut)"
     log.info(
         "replayed %d of %d ticks%s; largest |τ_replayed − τ_recorded| = %.3g N m",

@@ -14,13 +14,15 @@ a training phase (a deployed controller keeps adapting after ``.eval()``); freez
 code, and the step runs under ``torch.no_grad()``.
 
 Each call runs one pure *step function* of tensors — state and gains in, torques, new state and
-signals out — and its flags: a non-finite reading, a Jacobian near a singularity, a non-finite
-torque or state. The same call then commits the new state into the state buffers in place, but
-only if no robot was flagged (or, for a batch run with ``hold_failed_rows``, in the robots that were
-not). ``forward`` then raises for a flag — :class:`~torch_nnosc.errors.NonFiniteError` for a
-non-finite reading, torque or state, :class:`~torch_nnosc.errors.SingularityError` near a
-singularity — and in every case the weights and the observer are left as they were. The
-constructors default to ``compile=False``: the step runs eagerly (about 2.5 ms per call at B = 1).
+signals out — and its flags: a non-finite reading, a target ``R`` that is not a rotation, a
+Jacobian near a singularity, a non-finite torque or state. The same call then commits the new state
+into the state buffers in place, but only if no robot was flagged (or, for a batch run with
+``hold_failed_rows``, in the robots that were not). ``forward`` then raises for a flag —
+:class:`~torch_nnosc.errors.NonFiniteError` for a non-finite reading, torque or state,
+:class:`~torch_nnosc.errors.ShapeError` for a target ``R`` that is not a rotation,
+:class:`~torch_nnosc.errors.SingularityError` near a singularity — and in every case the weights
+and the observer are left as they were. The constructors default to ``compile=False``: the step
+runs eagerly (about 2.5 ms per call at B = 1).
 With ``compile=True`` the first call compiles the step ahead of time (AOTInductor, see
 :mod:`torch_nnosc.compiled.kernel`; 20-60 s the first time a configuration runs on a machine,
 then loaded from the cache in well under a second) and later calls take tens of µs; the
@@ -41,14 +43,15 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import ClassVar, TypeGuard, cast
+from typing import Any, ClassVar, Self, TypeGuard, cast
 
 import torch
 from torch import nn
 
 from torch_nnosc._checks import (
+    ROTATION_TOLERANCE,
     TensorLike,
     as_batch,
     check_bool,
@@ -58,6 +61,8 @@ from torch_nnosc._checks import (
     finite_number,
     gain_tensor,
     positive_int,
+    rotation_defect,
+    rotation_problem,
 )
 from torch_nnosc.choices import BoundMode, ControllerType, InitMode
 from torch_nnosc.compiled.kernel import Kernel
@@ -78,8 +83,18 @@ from torch_nnosc.control.specs import (
     NetworkSpec,
     NullSpaceGains,
     ObserverGains,
+    check_stability,
+    stability_products,
 )
-from torch_nnosc.errors import ConfigError, NNOSCError, NonFiniteError, ShapeError, SingularityError
+from torch_nnosc.errors import (
+    ConfigError,
+    DeviceError,
+    NNOSCError,
+    NonFiniteError,
+    ShapeError,
+    SingularityError,
+    StabilityError,
+)
 from torch_nnosc.model.dynamics import RigidBodyDynamics
 from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
 from torch_nnosc.model.linalg import jacobian_inverse_tensor, spd_inverse
@@ -89,7 +104,10 @@ from torch_nnosc.model.targets import TaskTarget
 __all__ = ["TaskSpaceController", "NNObserverController", "NNFilteredController", "LagrangianController"]
 
 _NET_GAINS = ("F", "G", "kappa", "W_bound", "V_bound")
-_FLAG_INPUT, _FLAG_SINGULAR, _FLAG_OUTPUT = 1, 2, 4
+_FLAG_INPUT, _FLAG_SINGULAR, _FLAG_OUTPUT, _FLAG_ROTATION = 1, 2, 4, 8
+# the forward-Euler products (dt * gain) at or above which a discrete law diverges; the config's
+# stricter bound (1: monotone, run.stability_policy) is checked where a config is read
+_EULER_LIMIT = 2.0
 
 
 @dataclass(frozen=True)
@@ -114,7 +132,8 @@ class _Static:
 def _flags(
     sigma: torch.Tensor, eps: float, inputs: Sequence[torch.Tensor], outputs: Sequence[torch.Tensor]
 ) -> torch.Tensor:
-    """``(B,)`` int: 1 non-finite input, 2 ``σ̲ < ε``, 4 non-finite output (bits combined)."""
+    """``(B,)`` int: 1 non-finite input, 2 ``σ̲ < ε``, 4 non-finite output (bits combined; 8, a target
+    ``R`` that is not a rotation, is added by :class:`_StepModule`)."""
 
     def finite(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
         # x·0 is 0 for a finite x and NaN for ±inf or NaN, so one sum per row holds the verdict of
@@ -327,6 +346,20 @@ class _StepModule(nn.Module):
         self.state_names, self.param_names = state_names, param_names
         self.signals = signals  # ((name, trailing shape), ...)
 
+    def _rotation_flags(self, Rd: torch.Tensor) -> torch.Tensor | None:
+        """``_FLAG_ROTATION`` where the target's ``R`` is not a rotation, ``(1,)`` or ``(B,)``. Traced for a
+        compiled kernel: the check itself (fused there). Eager: ``None`` for the ``R`` last found good (a
+        trajectory's orientation is constant), one comparison instead of the check's dozen small ops."""
+        if torch.compiler.is_compiling():
+            return (rotation_defect(Rd) > ROTATION_TOLERANCE).to(torch.int32) * _FLAG_ROTATION
+        good = self.__dict__.get("_good_R")
+        if good is not None and good.shape == Rd.shape and torch.equal(good, Rd):
+            return None
+        bad = rotation_defect(Rd) > ROTATION_TOLERANCE
+        if not bool(bad.any()):
+            self.__dict__["_good_R"] = Rd.clone()  # a copy: the caller may change its R in place
+        return bad.to(torch.int32) * _FLAG_ROTATION
+
     def forward(self, q, pd, Rd, vd, ad, hold, *tensors):
         ns = len(self.state_names)
         state = dict(zip(self.state_names, tensors[:ns], strict=False))
@@ -334,8 +367,11 @@ class _StepModule(nn.Module):
         tau, new, signals, inputs = self.fn(*self.parts.values(), self.static, q, pd, Rd, vd, ad, state, params)
         # batch-first floating state (filter stages follow from the finite reading)
         checked = [tau, *(new[k] for k in self.state_names if new[k].is_floating_point() and not k.endswith("stages"))]
-        flags = _flags(signals["sigma"], self.static.min_singular_value, inputs, checked)
         B = q.shape[0]
+        flags = _flags(signals["sigma"], self.static.min_singular_value, inputs, checked)
+        not_rotation = self._rotation_flags(Rd)
+        if not_rotation is not None:
+            flags = flags + not_rotation
         for name, shape in self.signals:  # a layout that `last` would misread fails here, before the commit
             if tuple(signals[name].shape) != (B, *shape):
                 raise ShapeError(f"signal {name}: shape {tuple(signals[name].shape)}, expected {(B, *shape)}")
@@ -346,6 +382,26 @@ class _StepModule(nn.Module):
 
 
 # --- the controllers ------------------------------------------------------------------------------
+def _slot_buffer(module: nn.Module, name: str) -> torch.Tensor:
+    """The tensor in the step's buffer ``name`` of ``module``, or a typed error saying what took its place."""
+    t = module._buffers.get(name)
+    if isinstance(t, torch.Tensor):
+        return t
+    where = f"{type(module).__name__}.{name}"
+    if name in module._parameters:
+        raise ConfigError(
+            f"{where} was assigned an nn.Parameter: a controller's gains, weights and state are buffers "
+            f"(the laws update them, no gradient flows); assign a plain tensor of its shape, dtype and device, "
+            f"or copy into it ({name}.copy_(...))"
+        )
+    got = type(t).__name__ if name in module._buffers else "no buffer (deleted)"
+    raise ShapeError(f"{where}: expected a tensor, got {got}")
+
+
+def _one_line(exc: BaseException, limit: int = 200) -> str:
+    return " ".join(str(exc).split())[:limit] or type(exc).__name__
+
+
 def _robot(robot: object) -> RobotDescription:
     """A controller's arm: a :class:`RobotDescription`, an embedded robot's name or a model file's path
     (loaded with :func:`~torch_nnosc.model.robot.load_robot`), or ``None`` for the PUMA 560."""
@@ -423,6 +479,16 @@ class TaskSpaceController(nn.Module):
             home = torch.as_tensor(self.robot.keyframe("home"), dtype=dtype, device=device)
             self.register_buffer("q_home", home.expand(B, n).clone())
 
+    def _check_euler(self, networks: NetworkSpec, observer: ObserverGains | None = None) -> None:
+        """Refuse gains whose forward-Euler products over ``dt``
+        (:func:`~torch_nnosc.control.specs.stability_products`, worst robot) reach 2: there the
+        discrete law diverges, whatever a config's ``run.stability_policy`` says about 1."""
+        products = stability_products(self.dt, networks, observer, self.batch_size)
+        try:
+            check_stability(products, "raise", _EULER_LIMIT)
+        except StabilityError as exc:
+            raise StabilityError(f"{type(self).__name__} with dt = {self.dt:g} s: {exc}") from None
+
     # --- slots: which buffers the step reads and writes ---------------------------------------
     def _state(self, module: nn.Module, buffer: str, name: str) -> None:
         self._state_slots.append((module, buffer, name))
@@ -435,7 +501,7 @@ class TaskSpaceController(nn.Module):
     def _record_slot(self, module: nn.Module, buffer: str, name: str) -> None:
         """What the step is built for, per buffer: its shape at construction, its dtype and device
         (at construction, then as ``.to()`` moves it)."""
-        t = cast(torch.Tensor, module._buffers[buffer])
+        t = _slot_buffer(module, buffer)
         self._slot_shapes[name] = tuple(t.shape)
         self._slot_kinds[name] = (t.dtype, t.device)
 
@@ -449,17 +515,17 @@ class TaskSpaceController(nn.Module):
         ``.data =`` assignment keeps the identity); an in-place ``resize_()`` or ``set_()`` of a buffer
         to another shape is not checked."""
         slots = (*self._state_slots, *self._param_slots)
-        # registered tensors (a None buffer is refused below); cast by name: no typing work per call
-        buffers = cast("list[torch.Tensor]", [m._buffers[b] for m, b, _ in slots])
+        try:  # registered tensors (a None buffer is refused below); cast by name: no typing work per call
+            buffers = cast("list[torch.Tensor]", [m._buffers[b] for m, b, _ in slots])
+        except KeyError:  # a slot that is no buffer any more (an nn.Parameter put in its place)
+            buffers = [_slot_buffer(m, b) for m, b, _ in slots]
         if tuple(map(id, buffers)) == self.__dict__.get("_checked_ids") and all(
             map(torch.Tensor.is_contiguous, buffers)
         ):
             return buffers
         for i, (module, name, kernel_name) in enumerate(slots):
-            t = buffers[i]
+            t = _slot_buffer(module, name)
             where = f"{type(module).__name__}.{name}"
-            if not isinstance(t, torch.Tensor):
-                raise ShapeError(f"{where}: expected a tensor, got {type(t).__name__}")
             shape, (dtype, device) = self._slot_shapes[kernel_name], self._slot_kinds[kernel_name]
             if tuple(t.shape) != shape:
                 raise ShapeError(f"{where}: the step is built for shape {shape}, got {tuple(t.shape)}")
@@ -524,7 +590,53 @@ class TaskSpaceController(nn.Module):
         self._active = kernel
         return kernel
 
+    def to(self, *args: Any, **kwargs: Any) -> Self:
+        """:meth:`torch.nn.Module.to`, to float32 or float64 and the CPU or a CUDA device that is there.
+        Anything else raises (:class:`~torch_nnosc.errors.ConfigError` for a dtype,
+        :class:`~torch_nnosc.errors.DeviceError` for a device) and leaves the controller as it was;
+        ``.half()``, ``.cuda()``, ``.type()`` and the rest are checked likewise (:meth:`_apply`)."""
+        where = f"{type(self).__name__}.to"
+        for arg in (*args, *kwargs.values()):
+            if isinstance(arg, torch.Tensor):  # .to(other): its dtype and device
+                check_dtype(arg.dtype, f"{where}: dtype")
+                check_device(arg.device, f"{where}: device")
+            elif isinstance(arg, torch.dtype):
+                check_dtype(arg, f"{where}: dtype")
+            elif isinstance(arg, (str, torch.device)) or (isinstance(arg, int) and not isinstance(arg, bool)):
+                check_device(arg, f"{where}: device")
+            elif arg is not None and not isinstance(arg, (bool, torch.memory_format)):
+                raise ConfigError(f"{where}: expected a dtype, a device or a tensor, got {type(arg).__name__}")
+        return super().to(*args, **kwargs)
+
+    def _check_conversion(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> None:
+        """Refuse what ``fn`` (of ``.to()``, ``.half()``, ``.cuda()``, ``.type()``, ...) would make of the
+        controller's tensors, before it touches one: each kind of tensor the controller holds, tried on
+        an empty one, must stay float32/float64 (floats) or keep its dtype (the bool flags), on a device
+        the package runs on."""
+        where = type(self).__name__
+        for module, buffer, _ in (*self.__dict__.get("_state_slots", ()), *self.__dict__.get("_param_slots", ())):
+            _slot_buffer(module, buffer)  # an nn.Parameter in a buffer's place is refused before it moves
+        kinds = {(t.dtype, t.device) for t in (*self.parameters(), *self.buffers())}
+        # floats first, then by name: the same conversion always meets the same first refusal
+        for dtype, device in sorted(kinds, key=lambda k: (not k[0].is_floating_point, str(k[0]), str(k[1]))):
+            try:
+                out = fn(torch.empty(0, dtype=dtype, device=device))
+            except Exception as exc:  # torch's own: .cuda() or .xpu() on a build without it is an AssertionError
+                detail = _one_line(exc)
+                raise DeviceError(f"{where}: cannot convert its tensors ({dtype} on {device}): {detail}") from None
+            if not isinstance(out, torch.Tensor):
+                raise ConfigError(f"{where}: a conversion returned {type(out).__name__}, not a tensor")
+            if dtype.is_floating_point:
+                check_dtype(out.dtype, f"{where}: dtype")
+            elif out.dtype != dtype:
+                raise ConfigError(
+                    f"{where}: dtype {out.dtype} for its {dtype} flags: only the floating-point tensors change "
+                    "dtype (to torch.float32 or torch.float64)"
+                )
+            check_device(out.device, f"{where}: device")
+
     def _apply(self, fn, recurse=True):
+        self._check_conversion(fn)  # refused before anything changes
         self._active = None  # .to() / .double(): another dtype or device needs its own kernel
         for cached in ("_input_spec_cached", "_checked_ids", "_checked_refs"):
             self.__dict__.pop(cached, None)
@@ -646,7 +758,9 @@ class TaskSpaceController(nn.Module):
         desired point ``target`` (pose, ``ẋd``, ``ẍd``; batch B or 1).
 
         Raises :class:`~torch_nnosc.errors.NonFiniteError` for a non-finite reading or target or a
-        step that would produce a non-finite torque or state, and
+        step that would produce a non-finite torque or state,
+        :class:`~torch_nnosc.errors.ShapeError` for inputs of the wrong shape or a ``target.R`` that
+        is not a rotation (``RᵀR = I``, ``det R = +1`` within 1e-3), and
         :class:`~torch_nnosc.errors.SingularityError` near a singularity; in every case nothing
         changes (weights, observer and filter keep the state they had before the call).
         """
@@ -725,6 +839,14 @@ class TaskSpaceController(nn.Module):
                 f"{', '.join(bad)}: non-finite values in batch rows {rows(_FLAG_INPUT)[:8]}"
             )
             exc.rows = rows(_FLAG_INPUT)
+        elif rows(_FLAG_ROTATION):
+            bad_rows = rows(_FLAG_ROTATION)
+            R = target.R[0 if target.R.shape[0] == 1 else bad_rows[0]]
+            exc = ShapeError(
+                f"target.R is not a rotation matrix in batch rows {bad_rows[:8]} (row {bad_rows[0]}: "
+                f"{rotation_problem(R)}; tolerance {ROTATION_TOLERANCE:g})"
+            )
+            exc.rows = bad_rows
         elif rows(_FLAG_SINGULAR):
             exc = SingularityError(
                 f"Jacobian J(q_measured) near a singularity in batch rows {rows(_FLAG_SINGULAR)[:8]}: "
@@ -863,6 +985,14 @@ class NNObserverController(_NNController):
             this configuration runs on the machine (then it loads from the cache in well under a
             second), and later calls take tens of µs.
 
+    Raises:
+        ConfigError: a ``robot`` that is not one, a dtype other than float32/float64, a ``dt``,
+            ``batch_size``, gain or flag that is not a valid number or bool.
+        StabilityError: a forward-Euler product of the gains over ``dt`` (``dt·(lD + Λ2)``,
+            ``dt·F·κ``, ``dt·G·κ``; :func:`~torch_nnosc.control.specs.stability_products`) at or above 2.
+        DeviceError: a device other than the CPU or a CUDA device that is there.
+        ModelFileError: a robot name or model file that does not load. ShapeError: fewer than 6 joints.
+
     The tuned values are the presets ``configs/<robot>/nn_observer.yaml``; build one with
     ``torch_nnosc.workflow.build.build_controller(torch_nnosc.workflow.config.load_config("nn_observer"))``.
     """
@@ -915,6 +1045,7 @@ class NNObserverController(_NNController):
             NetworkSpec() if networks is None else networks,
             adapt,
         )
+        self._check_euler(self.spec, gains)
         lambda_1 = gain_tensor(gains.lambda_1, "lambda_1", self.batch_size, 6, dtype=dtype, device=device)
         self.register_buffer("lambda_1", lambda_1)
         self.observer = VelocityObserver(self.n_dof, gains, self.batch_size, dtype, device)
@@ -960,7 +1091,8 @@ class NNFilteredController(_NNController):
     Args: as :class:`NNObserverController`, with ``gains`` a
     :class:`~torch_nnosc.control.specs.FilteredGains` (Λ) and ``filter`` the velocity low-pass
     (:class:`~torch_nnosc.control.specs.FilterSpec`). For a redundant arm the same filtered q̂̇ damps the
-    posture term.
+    posture term. Raises as :class:`NNObserverController` (its products here: ``dt·F·κ``, ``dt·G·κ``),
+    and :class:`~torch_nnosc.errors.ConfigError` for a filter cut-off at or above Nyquist (``0.5/dt``).
     """
 
     CONTROLLER_TYPE = "nn_filtered"
@@ -997,6 +1129,7 @@ class NNFilteredController(_NNController):
             NetworkSpec() if networks is None else networks,
             adapt,
         )
+        self._check_euler(self.spec)
         self.register_buffer("lam", gain_tensor(gains.lam, "lam", self.batch_size, 6, dtype=dtype, device=device))
         self.velocity_filter = BackwardDifferenceFilter(
             self.n_dof, self.dt, filter.cutoff_hz, filter.order, self.batch_size, dtype, device
@@ -1039,6 +1172,9 @@ class LagrangianController(TaskSpaceController):
     redundant arm as ``τ = Jᵀ Mx (a* − J̇ q̂̇) + B q̂̇ + g + (I − Jᵀ J̄ᵀ) τ₀`` (module docstring).
     On a robot that adds gravity itself (``robot.gravity_compensated``, a Franka) the ``g`` term is
     dropped.
+
+    Raises as :class:`NNObserverController` (no forward-Euler product here: the law integrates
+    nothing), and :class:`~torch_nnosc.errors.ConfigError` for a filter cut-off at or above Nyquist.
     """
 
     CONTROLLER_TYPE = "lagrangian"

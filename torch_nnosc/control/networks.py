@@ -34,7 +34,15 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from torch_nnosc._checks import TensorLike, as_batch, check_memory, finite_number, positive_int
+from torch_nnosc._checks import (
+    TensorLike,
+    as_batch,
+    check_device,
+    check_dtype,
+    check_memory,
+    finite_number,
+    positive_int,
+)
 from torch_nnosc.choices import InitMode, NetworkName, check_choice, options
 from torch_nnosc.errors import ConfigError
 
@@ -120,6 +128,9 @@ class ThreeLayerNetwork(nn.Module):
         device: torch.device | str | None = None,
     ):
         super().__init__()
+        check_dtype(dtype)
+        if device is not None:
+            check_device(device)
         out_shape = tuple(int(s) for s in out_shape)
         if len(out_shape) not in (1, 2) or min(out_shape) < 1:
             raise ConfigError(f"out_shape must be (N3,) or (N3, N4) with positive sizes, got {out_shape}")

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from torch_nnosc._checks import gain_tensor
+from torch_nnosc._checks import gain_tensor, positive_int
 from torch_nnosc.control.specs import ObserverGains
 from torch_nnosc.model.dynamics import TaskSpaceDynamics
 from torch_nnosc.model.robot import RobotDescription
@@ -55,6 +55,7 @@ def proposition_4_1(
     robot: RobotDescription, q_path: torch.Tensor, gains: ObserverGains, batch: int = 1
 ) -> Proposition41:
     """Evaluate (79)-(80) for ``robot`` over the joint path ``q_path (K, n) [rad]``."""
+    batch = positive_int(batch, "batch")
     model = TaskSpaceDynamics(robot, check_singular=False)
     q = torch.as_tensor(q_path, dtype=torch.float64).reshape(-1, robot.n_dof)
     eig = torch.linalg.eigvalsh(model.mass(q))

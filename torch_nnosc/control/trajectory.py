@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import torch
 
-from torch_nnosc._checks import TensorLike, finite_number
+from torch_nnosc._checks import TensorLike, check_rotation, finite_number
 from torch_nnosc.choices import Plane, TrajectoryShape, check_choice
 from torch_nnosc.errors import ConfigError, TrajectoryError
 from torch_nnosc.model.ik import IKFailure, newton_ik
@@ -64,16 +64,38 @@ def _quintic(tau: torch.Tensor, duration: float) -> _Derivatives:
     return s, sd, sdd
 
 
+def _as_float64(x: TensorLike, name: str, size: int) -> torch.Tensor:
+    """``x`` (a tensor, an array or nested numbers, ``size`` of them) as a flat float64 CPU tensor."""
+    if torch.is_tensor(x):
+        if x.is_complex() or x.dtype == torch.bool or x.device.type == "meta":
+            raise ConfigError(f"{name} must be real numbers, got a {x.dtype} tensor on {x.device}")
+        t = x.detach().to("cpu", torch.float64)
+    else:
+        try:
+            t = torch.as_tensor(x, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError):
+            raise ConfigError(f"{name} must be {size} numbers, got {type(x).__name__}") from None
+    if t.numel() != size:
+        raise ConfigError(f"{name} must be {size} numbers, got shape {tuple(t.shape)}")
+    return t.reshape(-1)
+
+
 class Trajectory:
-    """Base class: a path ``c(φ)`` relative to the start point, timed by a smooth ramp."""
+    """Base class: a path ``c(φ)`` relative to the start point, timed by a smooth ramp.
+
+    Every trajectory raises :class:`~torch_nnosc.errors.ConfigError` when made with a start point
+    that is not 3 finite numbers, a start ``R`` that is not a rotation (``RᵀR = I``, ``det R = +1``)
+    or a size or period that is not a finite positive number (a ramp may be 0).
+    """
 
     def __init__(self, start_p: TensorLike, start_R: TensorLike, period: float, ramp: float):
         self.period = finite_number(period, "trajectory period", error=ConfigError)
         self.ramp = finite_number(ramp, "trajectory ramp", allow_zero=True, error=ConfigError)
-        self.start_p = torch.as_tensor(start_p, dtype=torch.float64).reshape(3)
-        self.start_R = torch.as_tensor(start_R, dtype=torch.float64).reshape(3, 3)
-        if not (bool(torch.isfinite(self.start_p).all()) and bool(torch.isfinite(self.start_R).all())):
+        self.start_p = _as_float64(start_p, "trajectory start pose: p", 3)
+        if not bool(torch.isfinite(self.start_p).all()):
             raise ConfigError(f"trajectory start pose must be finite, got {self.start_p.tolist()}")
+        R = _as_float64(start_R, "trajectory start pose: R", 9).reshape(3, 3)
+        self.start_R = check_rotation(R, "trajectory start pose: R", error=ConfigError)
         self.plane: Plane = "xy"
 
     def _offset(self, phi: torch.Tensor) -> _Derivatives:
@@ -176,7 +198,7 @@ class PointToPoint(Trajectory):
         duration: float = 2.0,
     ):
         super().__init__(start_p, start_R, period=duration, ramp=0.0)
-        self.displacement = torch.as_tensor(displacement, dtype=torch.float64).reshape(3)
+        self.displacement = _as_float64(displacement, "point-to-point displacement", 3)
         if not bool(torch.isfinite(self.displacement).all()):
             raise ConfigError(f"point-to-point displacement must be finite, got {self.displacement.tolist()}")
 

@@ -28,7 +28,7 @@ import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
-from torch_nnosc._checks import TensorLike, as_batch
+from torch_nnosc._checks import TensorLike, as_batch, check_device, check_dtype
 from torch_nnosc.model.friction import friction_torque
 from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian
 from torch_nnosc.model.linalg import jacobian_inverse_tensor, raise_if_singular, spd_inverse
@@ -85,7 +85,10 @@ class RigidBodyDynamics(nn.Module):
         device: torch.device | str | None = None,
     ):
         super().__init__()
-        self.robot = load_robot() if robot is None else robot
+        check_dtype(dtype)
+        if device is not None:
+            check_device(device)
+        self.robot = robot if isinstance(robot, RobotDescription) else load_robot("puma560" if robot is None else robot)
         self.n_dof = self.robot.n_dof
         links = self.robot.links
 
@@ -253,7 +256,7 @@ class TaskSpaceDynamics(nn.Module):
         check_singular: bool = True,
     ):
         super().__init__()
-        robot = load_robot() if robot is None else robot
+        robot = robot if isinstance(robot, RobotDescription) else load_robot("puma560" if robot is None else robot)
         self.kinematics = Kinematics(robot, dtype=dtype, device=device)
         self.joint = RigidBodyDynamics(robot, dtype=dtype, device=device)
         self.min_singular_value = float(min_singular_value)

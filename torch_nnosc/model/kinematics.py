@@ -16,6 +16,7 @@ end-effector site.
 from __future__ import annotations
 
 import copy
+import os
 
 import numpy as np
 import pytorch_kinematics as pk
@@ -23,7 +24,7 @@ import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
-from torch_nnosc._checks import TensorLike, as_batch
+from torch_nnosc._checks import TensorLike, as_batch, check_device, check_dtype
 from torch_nnosc.model.robot import RobotDescription, load_robot
 from torch_nnosc.model.targets import Pose
 
@@ -139,12 +140,16 @@ class Kinematics(nn.Module):
 
     def __init__(
         self,
-        robot: RobotDescription | None = None,
+        robot: RobotDescription | str | os.PathLike | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ):
         super().__init__()
-        self.robot = load_robot() if robot is None else robot
+        check_dtype(dtype)  # float32/float64, a device that is there: typed errors, as the controllers'
+        if device is not None:
+            check_device(device)
+        # a name or a model file as load_robot takes it (which refuses anything else, typed)
+        self.robot = robot if isinstance(robot, RobotDescription) else load_robot("puma560" if robot is None else robot)
         self.n_dof = self.robot.n_dof
         self._base_chain = build_chain(self.robot)
         self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}

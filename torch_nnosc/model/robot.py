@@ -39,8 +39,10 @@ Viscous friction is the joint ``damping``; the rotor inertia is the joint ``arma
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -51,6 +53,8 @@ from numpy.typing import ArrayLike
 
 from torch_nnosc.choices import EmbeddedRobot, options
 from torch_nnosc.errors import ModelFileError
+from torch_nnosc.model.mujoco_log import route_mujoco_warnings
+from torch_nnosc.model.sidecar import Sidecar, lock_joints, read_sidecar, set_joint_numbers, sidecar_path
 
 __all__ = [
     "Link",
@@ -63,6 +67,7 @@ __all__ = [
     "FACT_NAMES",
 ]
 
+log = logging.getLogger(__name__)
 EMBEDDED_ROBOTS: tuple[str, ...] = options(EmbeddedRobot)
 DEFAULT_ENCODER_RESOLUTION = 2.0 * math.pi / 2**20  # [rad] a 20-bit absolute encoder at the joint
 FACT_NAMES = (
@@ -100,6 +105,7 @@ class Link:
     mass: float  # [kg], the body and every body rigidly attached to it
     com: np.ndarray  # (3,) [m], centre of mass in the joint frame
     inertia: np.ndarray  # (3, 3) [kg m²], about the centre of mass, joint-frame axes
+    frictionloss: float = 0.0  # MuJoCo's dry friction, solved as a constraint [N m] (0: none)
 
 
 @dataclass(frozen=True)
@@ -153,6 +159,24 @@ class RobotDescription:
         return np.array([link.damping for link in self.links])
 
     @property
+    def frictionloss(self) -> np.ndarray:
+        """(n,) [N m] MuJoCo's dry joint friction (``frictionloss``), which the plant simulates too."""
+        return np.array([link.frictionloss for link in self.links])
+
+    def friction_summary(self) -> str:
+        """One line: the joint friction the plant applies from this description (``plant.friction``
+        on): viscous damping, MuJoCo's frictionloss and the Coulomb/stiction levels of eq. (6)."""
+
+        def values(a: np.ndarray) -> str:
+            return f"{a[0]:.3g}" if np.all(a == a[0]) else "[" + ", ".join(f"{v:.3g}" for v in a) + "]"
+
+        parts = [f"damping {values(self.viscous)} N m s/rad", f"frictionloss {values(self.frictionloss)} N m"]
+        if np.any(self.coulomb_pos) or np.any(self.coulomb_neg) or np.any(self.stiction):
+            parts.append(f"Coulomb {values(self.coulomb_pos)}/{values(self.coulomb_neg)} N m")
+            parts.append(f"stiction {values(self.stiction)} N m")
+        return ", ".join(parts)
+
+    @property
     def is_redundant(self) -> bool:
         """More joints than the six task-space coordinates."""
         return self.n_dof > 6
@@ -163,7 +187,10 @@ class RobotDescription:
             return self.keyframes[name].copy()
         except KeyError:
             known = ", ".join(sorted(self.keyframes)) or "none"
-            raise ModelFileError(f"{self.path}: no keyframe named {name!r} (known: {known})") from None
+            hint = (
+                f"; give home: [...] (rad, one per joint) in {sidecar_path(self.path).name}" if name == "home" else ""
+            )
+            raise ModelFileError(f"{self.path}: no keyframe named {name!r} (known: {known}){hint}") from None
 
 
 def _readonly(a: ArrayLike) -> np.ndarray:
@@ -200,14 +227,18 @@ def model_spec(model: str | os.PathLike, ee_site: str | None = None) -> mujoco.M
     ``ee_site`` (default: the last link of the tree), named like that link (default ``"ee"``).
     """
     path = robot_path(model)
+    route_mujoco_warnings()  # MuJoCo's parser warns too (a NaN in the XML): to logging, not MUJOCO_LOG.TXT
     try:
         spec = mujoco.MjSpec.from_file(str(path))
     except (ValueError, mujoco.FatalError) as exc:
         raise ModelFileError(f"MuJoCo could not read {path}: {_message(exc)}") from None
     spec.compiler.discardvisual = True
     _drop_missing_meshes(spec, path)
+    side = read_sidecar(path, FACT_NAMES)
+    lock_joints(spec, side.lock, path)
+    set_joint_numbers(spec, side, path)
     if path.suffix.lower() == ".urdf":
-        _add_urdf_site(spec, path, ee_site)
+        _add_urdf_site(spec, path, ee_site or side.ee)
     return spec
 
 
@@ -226,6 +257,8 @@ def _add_urdf_site(spec: mujoco.MjSpec, path: Path, ee_site: str | None) -> None
     bodies = [b for b in spec.bodies if b.name != "world"]
     if not bodies:
         raise ModelFileError(f"{path}: the URDF has no links")
+    if ee_site == urdf_site_name(None) and spec.body(ee_site) is None:
+        ee_site = None  # the site's default name, as a description loaded without one passes it back
     if ee_site is not None:
         body = spec.body(ee_site)
         if body is None:
@@ -234,8 +267,44 @@ def _add_urdf_site(spec: mujoco.MjSpec, path: Path, ee_site: str | None) -> None
                 f"{', '.join(b.name for b in bodies)} (set robot.ee_site)"
             )
     else:
-        body = bodies[-1]  # depth-first order: the last link is a leaf
+        body = _deepest_link(bodies, path)
     body.add_site(name=urdf_site_name(ee_site), pos=[0.0, 0.0, 0.0])
+
+
+def _depth(body) -> int:
+    """Joints between the world and ``body`` (its own included)."""
+    depth = 0
+    while body is not None and body.name != "world":
+        depth += len(body.joints)
+        body = body.parent
+    return depth
+
+
+def _moving_ancestor(body):
+    """The nearest body at or above ``body`` that a joint moves (its frame moves with it)."""
+    while body is not None and body.name != "world" and not len(body.joints):
+        body = body.parent
+    return body
+
+
+def _deepest_link(bodies: list, path: Path):
+    """The URDF's default tool link: the leaf with the most joints below the world (the end of the
+    longest chain). Leaves fixed to the same moving link move together: the last in the file's order
+    (a flange after its ``ee_link``); leaves on different links are refused, listing them."""
+    parents = {b.parent.name for b in bodies if b.parent is not None}
+    leaves = [b for b in bodies if b.name not in parents]
+    depth = {b.name: _depth(b) for b in leaves}
+    deepest = max(depth.values())
+    ends = [b for b in leaves if depth[b.name] == deepest]
+    if len({_moving_ancestor(b).name for b in ends}) > 1:
+        names = ", ".join(b.name for b in ends)
+        slides = [j.name for b in bodies for j in b.joints if j.type != mujoco.mjtJoint.mjJNT_HINGE]
+        hint = f"; lock a hand's finger joints with lock: [{', '.join(slides)}]" if slides else ""
+        raise ModelFileError(
+            f"{path}: {len(ends)} links end chains of {deepest} joints ({names}): name the end-effector "
+            f"with robot.ee_site or `ee:` in {sidecar_path(path).name}{hint}"
+        )
+    return ends[-1]
 
 
 def _drop_missing_meshes(spec: mujoco.MjSpec, path: Path) -> None:
@@ -265,10 +334,18 @@ def _drop_missing_meshes(spec: mujoco.MjSpec, path: Path) -> None:
 
 
 def compile_model(spec: mujoco.MjSpec, path: Path) -> mujoco.MjModel:
+    """``spec`` compiled; MuJoCo's message as a :class:`ModelFileError`. The compiler's warnings (a
+    Python ``UserWarning`` each) go to the ``torch_nnosc.mujoco`` logger at DEBUG, as MuJoCo's others:
+    what matters of them is refused here by name (the numbers checked in :func:`load_robot`)."""
     try:
-        return spec.compile()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model = spec.compile()
     except (ValueError, mujoco.FatalError) as exc:
         raise ModelFileError(f"MuJoCo could not compile {path}: {_message(exc)}") from None
+    for w in caught:
+        logging.getLogger("torch_nnosc.mujoco").debug("MuJoCo compiling %s: %s", path.name, w.message)
+    return model
 
 
 def load_robot(model: str | os.PathLike = "puma560", ee_site: str | None = None) -> RobotDescription:
@@ -281,31 +358,38 @@ def load_robot(model: str | os.PathLike = "puma560", ee_site: str | None = None)
 
     Raises:
         ModelFileError: the file is missing or does not compile (MuJoCo's message is passed on),
-            the site does not exist, the arm has a free/slide/ball joint or branches, or some joint
-            has no torque actuator.
+            the site does not exist, the arm has a free/slide/ball joint or branches, some joint
+            has no torque actuator, or a number the model needs is not finite or is negative
+            (body frames, masses and inertias; joint damping, armature and frictionloss).
     """
     path = robot_path(model)
     key = str(model) if str(model) in EMBEDDED_ROBOTS else str(path.resolve())
-    return _load_cached(key, path, ee_site, path.stat().st_mtime_ns)
+    side = sidecar_path(path)
+    side_mtime = side.stat().st_mtime_ns if side.is_file() else None
+    return _load_cached(key, path, ee_site, (path.stat().st_mtime_ns, side_mtime))
 
 
 @functools.lru_cache(maxsize=32)
-def _load_cached(key: str, path: Path, ee_site: str | None, mtime: int) -> RobotDescription:
-    del key, mtime  # cache keys: a changed file is read again
+def _load_cached(key: str, path: Path, ee_site: str | None, mtime: tuple) -> RobotDescription:
+    del key, mtime  # cache keys: a changed file (or sidecar) is read again
+    side = read_sidecar(path, FACT_NAMES)
+    ee_site = ee_site or side.ee
     spec = model_spec(path, ee_site)
+    _check_inertials(spec, path)
     mjm = compile_model(spec, path)
     if path.suffix.lower() == ".urdf":
         ee_site = urdf_site_name(ee_site)
-    return _describe(mjm, path, ee_site, spec.modelname or path.stem)
+    return _describe(mjm, path, ee_site, spec.modelname or path.stem, side)
 
 
 def _name(mjm: mujoco.MjModel, obj: mujoco.mjtObj, i: int) -> str:
     return mujoco.mj_id2name(mjm, obj, i) or f"#{i}"
 
 
-def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -> RobotDescription:
+def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str, side: Sidecar) -> RobotDescription:
     site = _find_site(mjm, path, ee_site)
     chain = _chain_bodies(mjm, path, int(mjm.site_bodyid[site]), _name(mjm, mujoco.mjtObj.mjOBJ_SITE, site))
+    _check_numbers(mjm, path, chain, site)
     n = len(chain)
     data = mujoco.MjData(mjm)
     mujoco.mj_kinematics(mjm, data)
@@ -344,6 +428,7 @@ def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -
                 range=(lo, hi),
                 armature=float(mjm.dof_armature[dof]),
                 damping=float(mjm.dof_damping[dof]),
+                frictionloss=float(mjm.dof_frictionloss[dof]),
                 mass=mass,
                 com=_readonly(com),
                 inertia=_readonly(inertia),
@@ -354,8 +439,15 @@ def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -
     ee_R = prev_R.T @ data.site_xmat[site].reshape(3, 3)
     ee_quat = np.zeros(4)
     mujoco.mju_mat2Quat(ee_quat, ee_R.flatten())
-    facts, sources = _facts(mjm, path, n)
+    facts, sources = _facts(mjm, path, n, side)
     gravity_compensated = bool(facts.pop("gravity_compensated")[0])
+    keyframes = {_name(mjm, mujoco.mjtObj.mjOBJ_KEY, k): _readonly(mjm.key_qpos[k]) for k in range(mjm.nkey)}
+    if side.home is not None:
+        if side.home.shape != (n,):
+            raise ModelFileError(f"{side.path}: home needs {n} values (one per arm joint), got {side.home.size}")
+        keyframes["home"] = _readonly(side.home)
+    if "home" in keyframes:
+        _check_home(mjm, path, chain, site, keyframes["home"], side.path if side.home is not None else None)
     return RobotDescription(
         name=name,
         path=path,
@@ -365,21 +457,146 @@ def _describe(mjm: mujoco.MjModel, path: Path, ee_site: str | None, name: str) -
         ee_quat=_readonly(ee_quat),
         gravity=_readonly(mjm.opt.gravity),
         timestep=float(mjm.opt.timestep),
-        torque_limit=_readonly(_torque_limits(mjm, path, chain)),
-        keyframes={_name(mjm, mujoco.mjtObj.mjOBJ_KEY, k): _readonly(mjm.key_qpos[k]) for k in range(mjm.nkey)},
+        torque_limit=_readonly(_torque_limits(mjm, path, chain, side)),
+        keyframes=keyframes,
         fact_sources=sources,
         gravity_compensated=gravity_compensated,
         **facts,
     )
 
 
+_HOME_MIN_SINGULAR_VALUE = 0.02  # as the trajectory check's floor: a path starts at home
+
+
+def _check_home(mjm: mujoco.MjModel, path: Path, chain: list[int], site: int, home: np.ndarray, given: Path | None):
+    """A ``home`` pose inside the joint limits and away from a singularity (σmin of the tool Jacobian)."""
+    where = f"{given}: home" if given is not None else f"{path}: keyframe 'home'"
+    if home.shape != (len(chain),):
+        raise ModelFileError(f"{where} has {home.size} values for {len(chain)} joints")
+    for i, j in enumerate(chain):
+        lo, hi = mjm.jnt_range[j]
+        if mjm.jnt_limited[j] and not lo <= home[i] <= hi:
+            joint = _name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)
+            raise ModelFileError(
+                f"{where}: joint {joint!r} at {home[i]:.4g} rad is outside its range [{lo:.4g}, {hi:.4g}]"
+            )
+    data = mujoco.MjData(mjm)
+    data.qpos[[int(mjm.jnt_qposadr[j]) for j in chain]] = home
+    mujoco.mj_kinematics(mjm, data)
+    mujoco.mj_comPos(mjm, data)
+    jac = np.zeros((6, mjm.nv))
+    mujoco.mj_jacSite(mjm, data, jac[:3], jac[3:], site)
+    sigma = float(np.linalg.svd(jac[:, [int(mjm.jnt_dofadr[j]) for j in chain]], compute_uv=False)[-1])
+    if sigma < _HOME_MIN_SINGULAR_VALUE:
+        raise ModelFileError(
+            f"{where} is at a singularity: the smallest singular value of the tool Jacobian is {sigma:.3g} "
+            f"(at least {_HOME_MIN_SINGULAR_VALUE:g}); choose a bent pose"
+        )
+
+
+def _check_inertials(spec: mujoco.MjSpec, path: Path) -> None:
+    """An explicit ``<inertial>`` with NaN/Inf in its pos or quat is refused: the compiler takes a NaN
+    there for "not given" and puts the centre of mass somewhere else without a word."""
+    for body in spec.bodies:
+        if body.name == "world" or not body.explicitinertial:
+            continue
+        for attr in ("ipos", "iquat"):
+            value = np.asarray(getattr(body, attr), dtype=np.float64)
+            if not np.all(np.isfinite(value)):
+                what = "position" if attr == "ipos" else "orientation"
+                raise ModelFileError(
+                    f"{path}: body {body.name!r}: the <inertial> {what} must be finite, got {value.tolist()}"
+                )
+
+
+# per joint (dof), what the friction and rotor models need: finite and >= 0 (the plant and the
+# model-based controller would otherwise run an arm that gains energy from its own friction)
+_JOINT_NUMBERS = (
+    ("dof_damping", "damping", "N m s/rad"),
+    ("dof_armature", "armature", "kg m²"),
+    ("dof_frictionloss", "frictionloss", "N m"),
+)
+
+
+def _check_numbers(mjm: mujoco.MjModel, path: Path, chain: list[int], site: int) -> None:
+    """Refuse a model whose frames, masses, inertias or joint friction are not finite, or negative
+    where they must not be, naming the body or joint and the value (MuJoCo compiles many of them)."""
+    for b in range(1, mjm.nbody):
+        body = _name(mjm, mujoco.mjtObj.mjOBJ_BODY, b)
+        for field_name, what in (
+            ("body_pos", "position"),
+            ("body_quat", "orientation (quat)"),
+            ("body_ipos", "centre of mass"),
+            ("body_iquat", "inertia frame (quat)"),
+        ):
+            value = np.asarray(getattr(mjm, field_name)[b], dtype=np.float64)
+            if not np.all(np.isfinite(value)):
+                raise ModelFileError(f"{path}: body {body!r}: {what} must be finite, got {value.tolist()}")
+        mass, inertia = float(mjm.body_mass[b]), np.asarray(mjm.body_inertia[b], dtype=np.float64)
+        if not (math.isfinite(mass) and mass >= 0.0):
+            raise ModelFileError(f"{path}: body {body!r}: mass must be finite and non-negative [kg], got {mass!r}")
+        if not (np.all(np.isfinite(inertia)) and np.all(inertia >= 0.0)):
+            raise ModelFileError(
+                f"{path}: body {body!r}: inertia must be finite and non-negative [kg m²], got {inertia.tolist()}"
+            )
+    for j in chain:
+        joint = _name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)
+        for field_name, what in (("jnt_pos", "position"), ("jnt_axis", "axis")):
+            value = np.asarray(getattr(mjm, field_name)[j], dtype=np.float64)
+            if not np.all(np.isfinite(value)):
+                raise ModelFileError(f"{path}: joint {joint!r}: {what} must be finite, got {value.tolist()}")
+        dof = int(mjm.jnt_dofadr[j])
+        for field_name, what, unit in _JOINT_NUMBERS:
+            number = float(getattr(mjm, field_name)[dof])
+            if not (math.isfinite(number) and number >= 0.0):
+                raise ModelFileError(
+                    f"{path}: joint {joint!r}: {what} must be finite and non-negative [{unit}], got {number!r}"
+                )
+    for field_name in ("site_pos", "site_quat"):
+        value = np.asarray(getattr(mjm, field_name)[site], dtype=np.float64)
+        if not np.all(np.isfinite(value)):
+            name = _name(mjm, mujoco.mjtObj.mjOBJ_SITE, site)
+            raise ModelFileError(f"{path}: site {name!r}: {field_name[5:]} must be finite, got {value.tolist()}")
+
+
 def _find_site(mjm: mujoco.MjModel, path: Path, ee_site: str | None) -> int:
     names = [_name(mjm, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(mjm.nsite)]
     wanted = [ee_site] if ee_site else [s for s in _EE_SITE_DEFAULTS if s in names][:1]
+    if not wanted and names:  # no site of the usual names: the one deepest on the longest chain, if unique
+        depth = [_body_depth(mjm, int(mjm.site_bodyid[i])) for i in range(mjm.nsite)]
+        deepest = [names[i] for i in range(mjm.nsite) if depth[i] == max(depth)]
+        if len(deepest) == 1:
+            log.info(
+                "%s: end-effector site %r (no site named %s: the deepest on the chain; robot.ee_site chooses another)",
+                path.name,
+                deepest[0],
+                " or ".join(_EE_SITE_DEFAULTS),
+            )
+            return names.index(deepest[0])
     if not wanted or wanted[0] not in names:
         asked = f"no site named {ee_site!r}" if ee_site else f"no end-effector site ({' or '.join(_EE_SITE_DEFAULTS)})"
         raise ModelFileError(f"{path}: {asked}; sites in the model: {', '.join(names) or 'none'} (set robot.ee_site)")
     return names.index(wanted[0])
+
+
+def _body_depth(mjm: mujoco.MjModel, b: int) -> int:
+    depth = 0
+    while b != 0:
+        depth += int(mjm.body_jntnum[b])
+        b = int(mjm.body_parentid[b])
+    return depth
+
+
+def _chain_ends(mjm: mujoco.MjModel) -> list[str]:
+    """The bodies (and their sites) that end the chains with the most joints."""
+    depth = [_body_depth(mjm, b) for b in range(mjm.nbody)]
+    deepest = max(depth)
+    leaves = [b for b in range(1, mjm.nbody) if depth[b] == deepest and b not in set(mjm.body_parentid[1:])]
+    out = []
+    for b in leaves:
+        sites = [_name(mjm, mujoco.mjtObj.mjOBJ_SITE, s) for s in range(mjm.nsite) if mjm.site_bodyid[s] == b]
+        out.append(_name(mjm, mujoco.mjtObj.mjOBJ_BODY, b) + (f" (sites {', '.join(sites)})" if sites else ""))
+    return out[:8]
 
 
 def _chain_bodies(mjm: mujoco.MjModel, path: Path, site_body: int, site_name: str) -> list[int]:
@@ -387,9 +604,10 @@ def _chain_bodies(mjm: mujoco.MjModel, path: Path, site_body: int, site_name: st
     for j in range(mjm.njnt):
         kind = int(mjm.jnt_type[j])
         if kind != _HINGE:
+            joint = _name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)
             raise ModelFileError(
-                f"{path}: joint {_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)!r} is a "
-                f"{_JOINT_TYPES.get(kind, kind)} joint; torch_nnosc needs a serial arm of hinges"
+                f"{path}: joint {joint!r} is a {_JOINT_TYPES.get(kind, kind)} joint; torch_nnosc needs a serial "
+                f"arm of hinges (a hand's finger joints: lock: {{{joint}: 0.0}} in {sidecar_path(path).name})"
             )
     path_bodies = []
     b = site_body
@@ -405,7 +623,9 @@ def _chain_bodies(mjm: mujoco.MjModel, path: Path, site_body: int, site_name: st
                 f"{path}: the kinematic tree branches: joint "
                 f"{_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, j)!r} of body "
                 f"{_name(mjm, mujoco.mjtObj.mjOBJ_BODY, body)!r} is not on the chain to site "
-                f"{site_name!r}"
+                f"{site_name!r} (end-effector candidates, the ends of the longest chains: "
+                f"{', '.join(_chain_ends(mjm))}; set robot.ee_site, or lock the extra joint in "
+                f"{sidecar_path(path).name})"
             )
     chain = []
     for b in path_bodies:
@@ -438,9 +658,15 @@ def _composite_inertia(
     return mass, R.T @ (com - p), R.T @ inertia @ R
 
 
-def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndarray:
-    """Per chain joint, the torque its actuator can exert: forcerange, or a motor's gear × ctrlrange,
-    or the joint's actuatorfrcrange."""
+def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int], side: Sidecar) -> np.ndarray:
+    """Per chain joint, the torque its actuator can exert: the sidecar's ``torque_limit``, else the
+    actuator's forcerange, a motor's gear × ctrlrange, or the joint's actuatorfrcrange."""
+    if side.torque_limit is not None:
+        if side.torque_limit.shape != (len(chain),):
+            raise ModelFileError(
+                f"{side.path}: torque_limit needs {len(chain)} values (one per arm joint), got {side.torque_limit.size}"
+            )
+        return side.torque_limit
     limits = np.full(len(chain), np.nan)
     for a in range(mjm.nu):
         if int(mjm.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
@@ -464,8 +690,11 @@ def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndar
         else:
             raise ModelFileError(
                 f"{path}: actuator {name!r} has no force range (forcerange, a motor's ctrlrange, "
-                "or the joint's actuatorfrcrange): its torque limit is unknown"
+                f"or the joint's actuatorfrcrange): its torque limit is unknown; give torque_limit: [...] "
+                f"(N m, one per arm joint) in {sidecar_path(path).name}"
             )
+        if not math.isfinite(limit):
+            raise ModelFileError(f"{path}: actuator {name!r}: its force or control range is not finite (NaN or Inf)")
         if not limit > 0:
             raise ModelFileError(f"{path}: actuator {name!r} has a zero torque limit")
         limits[i] = limit if np.isnan(limits[i]) else min(limits[i], limit)
@@ -475,37 +704,26 @@ def _torque_limits(mjm: mujoco.MjModel, path: Path, chain: list[int]) -> np.ndar
     missing = [_name(mjm, mujoco.mjtObj.mjOBJ_JOINT, chain[i]) for i in np.flatnonzero(np.isnan(limits))]
     if missing:
         raise ModelFileError(
-            f"{path}: {mjm.nu} actuators for {len(chain)} joints: no joint actuator drives {', '.join(missing)}"
+            f"{path}: {mjm.nu} actuators for {len(chain)} joints: no joint actuator drives {', '.join(missing)}; "
+            f"give torque_limit: [...] (N m, one per arm joint) in {sidecar_path(path).name}"
         )
     return limits
 
 
-def _facts(mjm: mujoco.MjModel, path: Path, n: int) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def _facts(mjm: mujoco.MjModel, path: Path, n: int, side: Sidecar) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     found: dict[str, tuple[np.ndarray, str]] = {}
     for k in range(mjm.nnumeric):
         name = _name(mjm, mujoco.mjtObj.mjOBJ_NUMERIC, k)
         if name in FACT_NAMES:
             adr, size = int(mjm.numeric_adr[k]), int(mjm.numeric_size[k])
             found[name] = (np.array(mjm.numeric_data[adr : adr + size], dtype=np.float64), "model")
-    sidecar = path.with_name(path.stem + ".nnosc.yaml")
-    if sidecar.is_file():
-        import yaml
-
+    for name, values in side.facts.items():
+        if name in found:
+            raise ModelFileError(f"{side.path}: {name!r} is given in the model too")
         try:
-            extra = yaml.safe_load(sidecar.read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ModelFileError(f"{sidecar}: cannot read the robot facts ({_message(exc)})") from None
-        if not isinstance(extra, dict):
-            raise ModelFileError(f"{sidecar}: expected a mapping of fact names to lists")
-        for name, values in extra.items():
-            if name not in FACT_NAMES:
-                raise ModelFileError(f"{sidecar}: unknown robot fact {name!r} (known: {', '.join(FACT_NAMES)})")
-            if name in found:
-                raise ModelFileError(f"{sidecar}: {name!r} is given in the model too")
-            try:
-                found[name] = (np.array(values, dtype=np.float64).reshape(-1), "sidecar")
-            except (TypeError, ValueError):
-                raise ModelFileError(f"{sidecar}: {name} must be a list of numbers") from None
+            found[name] = (np.array(values, dtype=np.float64).reshape(-1), "sidecar")
+        except (TypeError, ValueError):
+            raise ModelFileError(f"{side.path}: {name} must be a list of numbers") from None
     for name, (values, source) in found.items():
         if name == "gravity_compensated":
             if values.shape != (1,) or values[0] not in (0.0, 1.0):

@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import torch
 
+from torch_nnosc._checks import check_rotation
 from torch_nnosc.errors import ShapeError
 
 __all__ = ["Pose", "TaskTarget"]
@@ -24,7 +25,12 @@ class Pose(NamedTuple):
 
 class TaskTarget(NamedTuple):
     """Desired task-space point: pose ``(p (…,3) [m], R (…,3,3))``, ``ẋd (…,6)``, ``ẍd (…,6)``
-    with rows [linear (m/s, m/s²); angular (rad/s, rad/s²)]."""
+    with rows [linear (m/s, m/s²); angular (rad/s, rad/s²)].
+
+    A plain named tuple: making one checks nothing (loops make one per tick, and a preallocated
+    target is filled in place after it is made). :meth:`hold` and the trajectories check what they
+    are given, and a controller's step refuses a target whose ``R`` is not a rotation.
+    """
 
     p: torch.Tensor
     R: torch.Tensor
@@ -34,7 +40,11 @@ class TaskTarget(NamedTuple):
     @classmethod
     def hold(cls, p: torch.Tensor, R: torch.Tensor) -> TaskTarget:
         """A resting target: hold the pose ``p (3,) or (B, 3) [m]``, ``R (3, 3) or (B, 3, 3)`` with
-        ``ẋd = ẍd = 0``; one pose is given a batch of 1 (a controller broadcasts it to its robots)."""
+        ``ẋd = ẍd = 0``; one pose is given a batch of 1 (a controller broadcasts it to its robots).
+
+        Raises :class:`ShapeError` for shapes that do not fit, non-floating or non-finite values, or an
+        ``R`` that is not a rotation (``RᵀR = I``, ``det R = +1``).
+        """
         try:
             p, R = torch.as_tensor(p), torch.as_tensor(R)
         except (TypeError, ValueError, RuntimeError) as exc:
@@ -51,6 +61,9 @@ class TaskTarget(NamedTuple):
             )
         if not (p.is_floating_point() and R.is_floating_point()):
             raise ShapeError(f"TaskTarget.hold: p and R must be floating point, got {p.dtype} and {R.dtype}")
+        check_rotation(R, "TaskTarget.hold: R")
+        if p.device.type == "meta" or not bool(torch.isfinite(p).all()):
+            raise ShapeError(f"TaskTarget.hold: p must be finite, got {p.flatten()[:6].tolist()}")
         zeros = torch.zeros(p.shape[0], 6, dtype=p.dtype, device=p.device)
         return cls(p, R, zeros, zeros.clone())
 

@@ -53,6 +53,7 @@ from torch_nnosc._checks import (
 )
 from torch_nnosc.errors import ConfigError, NativeLibraryError, NonFiniteError
 from torch_nnosc.model.friction import friction_torque
+from torch_nnosc.model.mujoco_log import route_mujoco_warnings
 from torch_nnosc.model.robot import RobotDescription, compile_model, load_robot, model_spec
 from torch_nnosc.sim import _native as _native_helpers
 
@@ -242,6 +243,34 @@ class _Batched:
         self.forward()
 
 
+_SAID_TIMESTEP: set[tuple[str, float, float]] = set()
+
+
+def _dividing_timestep(model_step: float, control_period: float, path: os.PathLike) -> float | None:
+    """``None`` when the model's physics step divides the control period; else the largest step below
+    it that does (``control_period / k``), said in one log line: a Menagerie file's 2 ms step and a
+    1 kHz loop would otherwise be refused."""
+    n_sub = control_period / model_step
+    if abs(n_sub - round(n_sub)) <= 1e-9 and round(n_sub) >= 1:
+        return None
+    k = max(1, math.ceil(n_sub - 1e-9))
+    step = control_period / k
+    said = (str(path), model_step, control_period)
+    if said in _SAID_TIMESTEP:  # once per process: a tuner builds a plant per batch
+        return step
+    _SAID_TIMESTEP.add(said)
+    log.info(
+        "%s: its physics timestep %g s does not divide the control period %g s; the plant steps at %g s "
+        "(%d per period; set plant.timestep to choose)",
+        Path(path).name,
+        model_step,
+        control_period,
+        step,
+        k,
+    )
+    return step
+
+
 # --- the plant -------------------------------------------------------------------------------------
 class Plant:
     """B simulated arms stepped together.
@@ -251,7 +280,8 @@ class Plant:
         robot: a :class:`~torch_nnosc.model.robot.RobotDescription`, an embedded robot's name or a model
             path; default the PUMA 560.
         control_period: seconds per :meth:`step` (an integer multiple of the physics step).
-        timestep: physics step [s]; default the model's.
+        timestep: physics step [s]; default the model's, or, where that does not divide
+            ``control_period``, the largest ``control_period / k`` below it (said in one log line).
         friction: apply the friction of eq. (6): viscous (the joint damping) and the
             Coulomb/stiction/Stribeck joint forces. ``False`` gives a frictionless arm.
         friction_smoothing: ``v_s [rad/s]`` of the ``sgn`` ramp (0 for an exact ``sgn``, which
@@ -291,6 +321,7 @@ class Plant:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
     ):
+        route_mujoco_warnings()  # MuJoCo's warnings to logging, not MUJOCO_LOG.TXT in the current folder
         self.batch_size = positive_int(batch_size, "batch_size", maximum=_MAX_BATCH)
         check_memory(self.batch_size * _BYTES_PER_SIMULATION, f"a plant of {self.batch_size} simulations")
         self.robot: RobotDescription = (
@@ -325,6 +356,8 @@ class Plant:
         if friction_backend == "c" and self.friction and not use_c:
             raise ConfigError("friction_backend 'c': the C friction callback could not be built here")
         self.friction_backend = "c" if use_c else "numpy"
+        if timestep is None:
+            timestep = _dividing_timestep(self.robot.timestep, control_period, self.robot.path)
         self.model = self._compile(timestep, offset, use_c)
         n_sub = control_period / self.model.opt.timestep
         if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:

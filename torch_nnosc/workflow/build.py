@@ -48,10 +48,11 @@ def build_controller(cfg: ExperimentConfig, batch_size: int | None = None) -> Ta
     if cfg.run.batch_size != B:
         cfg = _with_batch(cfg, B)
     c = cfg.controller
-    specs = cfg.controller_specs()
+    robot = build_robot(cfg)
+    specs = cfg.controller_specs(robot.n_dof)
     options = {name: getattr(c, name) for name in _OPTIONS if hasattr(c, name)}
     return _CONTROLLERS[c.type](
-        build_robot(cfg),
+        robot,
         dt=cfg.plant.control_period,
         batch_size=B,
         dtype=torch_dtype(cfg.run.dtype),
@@ -111,7 +112,8 @@ def build_trajectory(
     if t.shape != "point_to_point":
         horizon = min(horizon, t.ramp + 2 * traj.period)
     try:
-        path = validate_trajectory(traj, kin, horizon, home, check_dt=t.check_dt)
+        # at least 50 samples per period of the path itself, whatever check_dt says (a short period aliases)
+        path = validate_trajectory(traj, kin, horizon, home, check_dt=min(t.check_dt, traj.period / 50))
     except TrajectoryError as exc:  # name the keys that made the path
         offset = ", ".join(f"{v:g}" for v in t.center_offset)
         keys = f"size {t.size:g} m" if t.shape != "point_to_point" else f"displacement {t.displacement} m"

@@ -28,8 +28,9 @@ import hashlib
 import os
 import pickle
 import re
+import warnings
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 
@@ -40,6 +41,7 @@ from torch_nnosc.choices import ControllerType
 from torch_nnosc.control.controllers import TaskSpaceController
 from torch_nnosc.errors import CheckpointError, ConfigError
 from torch_nnosc.model.robot import EMBEDDED_ROBOTS
+from torch_nnosc.model.sidecar import sidecar_path
 from torch_nnosc.workflow.build import build_controller
 from torch_nnosc.workflow.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 
@@ -75,7 +77,16 @@ def save_checkpoint(
     plant_rng: dict | None = None,
     identification: dict | None = None,
 ) -> Path:
-    """Write a checkpoint atomically (temp file + fsync + rename). Returns the path."""
+    """Write a checkpoint atomically (temp file + fsync + rename). Returns the path.
+
+    Raises :class:`CheckpointError` for a ``controller`` that is not a torch_nnosc controller or a
+    ``cfg`` that is not a config, before anything is written."""
+    if not isinstance(controller, TaskSpaceController):
+        raise CheckpointError(
+            f"save_checkpoint: controller must be a torch_nnosc controller, got {type(controller).__name__}"
+        )
+    if not isinstance(cfg, ExperimentConfig):
+        raise CheckpointError(f"save_checkpoint: cfg must be an ExperimentConfig, got {type(cfg).__name__}")
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -117,7 +128,32 @@ def model_record(model: str) -> dict | None:
     path = Path(model)
     data = path.read_bytes()
     text = data.decode("utf-8", errors="replace") if len(data) <= _EMBED_BELOW_BYTES else None
-    return {"name": str(model), "suffix": path.suffix, "sha256": hashlib.sha256(data).hexdigest(), "text": text}
+    record: dict[str, Any] = {
+        "name": str(model),
+        "suffix": path.suffix,
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "text": text,
+    }
+    side = sidecar_path(path)
+    record["sidecar"] = _sidecar_record(side) if side.is_file() else None  # what the file lacked is the arm too
+    return record
+
+
+def _sidecar_record(path: Path) -> dict:
+    text = path.read_text(encoding="utf-8", errors="replace")
+    return {"sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(), "text": text}
+
+
+def _sidecar_differs(record: dict, model: Path) -> str | None:
+    """Why the sidecar beside ``model`` is not the one the checkpoint recorded (``None``: it is)."""
+    saved = record.get("sidecar")
+    side = sidecar_path(model)
+    now = _sidecar_record(side) if side.is_file() else None
+    if (saved or {}).get("sha256") == (now or {}).get("sha256"):
+        return None
+    if now is None:
+        return f"its sidecar {side.name} is not there"
+    return f"its sidecar {side.name} differs" if saved else f"a sidecar {side.name} was added beside it"
 
 
 def _saved_model_path(ckpt: dict, model: str, source: str) -> str:
@@ -134,12 +170,20 @@ def _saved_model_path(ckpt: dict, model: str, source: str) -> str:
                 f"{source}: holds a controller for the model file {record.get('name')!r} (sha256 "
                 f"{str(record.get('sha256'))[:12]}), but {model} is another file (sha256 {digest[:12]})"
             )
+        differs = _sidecar_differs(record, path)
+        if differs:
+            raise CheckpointError(f"{source}: holds a controller for {model} as it was saved, but {differs}")
         return model
     if not isinstance(record.get("text"), str):
         raise CheckpointError(f"{source}: its model file {model} is not there and the checkpoint holds no copy")
     copy_path = cache_dir() / "models" / f"{record['sha256']}{record.get('suffix') or '.xml'}"
     if not copy_path.is_file():
         atomic_write_text(copy_path, record["text"])
+    saved_side = record.get("sidecar")
+    if isinstance(saved_side, dict) and isinstance(saved_side.get("text"), str):
+        side = sidecar_path(copy_path)
+        if not side.is_file() or _sidecar_record(side)["sha256"] != saved_side.get("sha256"):
+            atomic_write_text(side, saved_side["text"])
     return str(copy_path)
 
 
@@ -149,6 +193,9 @@ def check_robot_argument(ckpt: dict, given: str, source: str) -> None:
     record = ckpt.get("robot_model")
     if isinstance(record, dict):
         if Path(given).is_file() and _digest(Path(given)) == record.get("sha256"):
+            differs = _sidecar_differs(record, Path(given))
+            if differs:
+                raise ConfigError(f"--robot {given}: the model file is {source}'s, but {differs}")
             return
         raise ConfigError(
             f"--robot {given}: {source} holds a controller for the model file {record.get('name')!r} "
@@ -163,7 +210,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
     Raises:
         CheckpointError: missing, truncated or corrupt file, not a torch_nnosc checkpoint, fields
-            of the wrong type, or non-finite tensors; a ``path`` that is not a path.
+            of the wrong type; state tensors that are non-finite, sparse, quantized, on the ``meta``
+            device or of a dtype other than float32/float64/bool (naming the key); a ``path`` that
+            is not a path.
     """
     if not isinstance(path, (str, os.PathLike)):
         raise CheckpointError(f"checkpoint path must be a file path (str or os.PathLike), got {type(path).__name__}")
@@ -173,7 +222,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's own warnings about a foreign pickle: the error below says it
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
         # torch's message explains how to load the file anyway (executing whatever it holds): never pass it on
         raise CheckpointError(
@@ -196,10 +247,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             f"this torch_nnosc reads version {FORMAT_VERSION}"
         )
     for key, value in ckpt["state_dict"].items():
-        if not isinstance(value, torch.Tensor):
-            raise CheckpointError(f"{path}: state {key!r} is not a tensor")
-        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-            raise CheckpointError(f"{path}: state {key!r} holds NaN or Inf")
+        _check_state_tensor(path, key, value)
     if ckpt["batch_size"] < 1 or ckpt["pass_index"] < 0:
         raise CheckpointError(f"{path}: invalid batch_size {ckpt['batch_size']} or pass_index {ckpt['pass_index']}")
     for key, tp in _OPTIONAL.items():
@@ -208,7 +256,66 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             raise CheckpointError(f"{path}: {key!r} must be {tp.__name__}, found {type(value).__name__}")
     if not all(isinstance(m, dict) for m in ckpt.get("metrics") or []):
         raise CheckpointError(f"{path}: 'metrics' must be a list of per-pass dicts")
+    passes = ckpt.get("passes")
+    if isinstance(passes, int) and ckpt["pass_index"] >= max(passes, 1):
+        raise CheckpointError(
+            f"{path}: pass_index {ckpt['pass_index']} is not one of its {passes} passes (0 to {passes - 1})"
+        )
+    _check_model_record(path, ckpt)
     return ckpt
+
+
+def _check_model_record(path: Path, ckpt: dict) -> None:
+    """A user's arm travels with its checkpoint (since 0.2.0): the record is there, and its copy of
+    the file is the file its SHA-256 names."""
+    record = ckpt.get("robot_model")
+    config = ckpt["config"] if isinstance(ckpt.get("config"), dict) else {}
+    model = (config.get("robot") or {}).get("model") if isinstance(config.get("robot"), dict) else None
+    made_before_records = str(ckpt.get("package_version", "")).startswith("0.1.")
+    if record is None:
+        if isinstance(model, str) and model not in EMBEDDED_ROBOTS and not made_before_records:
+            raise CheckpointError(
+                f"{path}: holds a controller for the model file {model!r} but no record of it ('robot_model'): "
+                "the arm cannot be checked"
+            )
+        return
+    if not isinstance(record.get("sha256"), str):
+        raise CheckpointError(f"{path}: 'robot_model' has no sha256 of its model file")
+    text = record.get("text")
+    if text is not None and (
+        not isinstance(text, str) or hashlib.sha256(text.encode("utf-8")).hexdigest() != record["sha256"]
+    ):
+        raise CheckpointError(f"{path}: the copy of its model file does not match the sha256 it records")
+    side = record.get("sidecar")
+    if side is not None and (
+        not isinstance(side, dict)
+        or not isinstance(side.get("text"), str)
+        or hashlib.sha256(side["text"].encode("utf-8")).hexdigest() != side.get("sha256")
+    ):
+        raise CheckpointError(f"{path}: the copy of its model's sidecar does not match the sha256 it records")
+
+
+# what a controller's state_dict holds: weights, gains and state in the run's dtype, bool flags
+_STATE_DTYPES = (torch.float32, torch.float64, torch.bool)
+
+
+def _check_state_tensor(path: str | os.PathLike, key: str, value: object) -> None:
+    """One ``state_dict`` entry: a dense tensor with values (not on ``meta``), of a dtype a controller
+    keeps, finite. What torch would otherwise fail on later, untyped, in eval, resume or identify."""
+    if not isinstance(value, torch.Tensor):
+        raise CheckpointError(f"{path}: state {key!r} is not a tensor")
+    if value.layout != torch.strided or value.is_quantized:
+        kind = "quantized" if value.is_quantized else f"{value.layout} (sparse)"
+        raise CheckpointError(f"{path}: state {key!r} is a {kind} tensor; a controller's state is dense")
+    if value.device.type == "meta":
+        raise CheckpointError(f"{path}: state {key!r} is on the 'meta' device: it holds no values")
+    if value.dtype not in _STATE_DTYPES:
+        raise CheckpointError(
+            f"{path}: state {key!r} has dtype {value.dtype}; a controller's state is torch.float32 or "
+            "torch.float64 (torch.bool for its flags)"
+        )
+    if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+        raise CheckpointError(f"{path}: state {key!r} holds NaN or Inf")
 
 
 def _plain_text(text: str, limit: int = 200) -> str:
@@ -255,13 +362,15 @@ def load_weights_(
             f"{source}: state does not match the controller: missing {missing[:4]}, unexpected {unexpected[:4]}"
         )
     for key, value in expected.items():
-        if (
-            tuple(saved[key].shape) != tuple(value.shape)
-            or saved[key].dtype.is_floating_point != value.dtype.is_floating_point
-        ):
+        _check_state_tensor(source, key, saved[key])  # a dict that did not come through load_checkpoint
+        if tuple(saved[key].shape) != tuple(value.shape):
             raise CheckpointError(
                 f"{source}: {key} has shape {tuple(saved[key].shape)} in the checkpoint, "
                 f"the controller expects {tuple(value.shape)} (another network size, robot or batch?)"
+            )
+        if saved[key].dtype.is_floating_point != value.dtype.is_floating_point:
+            raise CheckpointError(
+                f"{source}: {key} has dtype {saved[key].dtype} in the checkpoint, the controller keeps {value.dtype}"
             )
     keys = _WEIGHT_KEYS + (_RUN_STATE_KEYS if run_state else ())
     state = {k: saved[k] for k in expected if k.startswith(keys)}
@@ -285,6 +394,7 @@ def load_controller(
     expected_type: ControllerType | None = None,
     overrides: list[str] | None = None,
     continue_run: bool = False,
+    model_file: str | os.PathLike | None = None,
 ) -> LoadedController:
     """Rebuild the controller saved in ``path`` with its learned weights.
 
@@ -299,6 +409,8 @@ def load_controller(
             controller's gains too, since only weights and state come from the checkpoint.
         continue_run: keep the saved observer/filter state (resume that run) instead of starting
             a new run at rest (the default).
+        model_file: ``--robot``: the checkpoint's robot by name, or a file with the saved model's
+            content, which the controller is then built on (wherever the saved path points now).
 
     Returns:
         :class:`LoadedController` ``(controller, checkpoint, config)``.
@@ -340,13 +452,17 @@ def load_controller(
     ):
         if now != before:  # an override: the weights fit only what they were learned for
             raise ConfigError(f"{source}: {key}: {path} holds weights for {before!r}, they cannot be loaded as {now!r}")
-    cfg.robot.model = _saved_model_path(ckpt, cfg.robot.model, str(path))
+    if model_file is not None:
+        check_robot_argument(ckpt, str(model_file), str(path))
+    given_copy = model_file is not None and isinstance(ckpt.get("robot_model"), dict)
+    cfg.robot.model = str(model_file) if given_copy else _saved_model_path(ckpt, cfg.robot.model, str(path))
     saved_batch = int(ckpt["batch_size"])
     batch = saved_batch if batch_size is None else positive_int(batch_size, "batch_size")
     if batch != saved_batch and saved_batch != 1:
         raise CheckpointError(
             f"{path}: holds the weights of {saved_batch} robots; it loads as batch_size={saved_batch}, not {batch}"
         )
+    cfg.run.batch_size = batch  # what runs: an override of run.batch_size does not change the saved weights' count
     controller = build_controller(cfg, batch_size=batch)
     if ckpt.get("robot") is not None and ckpt["robot"] != controller.robot.name:
         raise CheckpointError(

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import math
 import re
 import types
@@ -34,6 +35,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Union
 
+import numpy as np
 import torch
 import yaml
 
@@ -96,6 +98,7 @@ __all__ = [
     "config_stability_products",
 ]
 
+log = logging.getLogger(__name__)
 PRESETS: tuple[str, ...] = options(ControllerType)
 ROBOTS: tuple[str, ...] = options(EmbeddedRobot)
 ORI_TENTH = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
@@ -296,7 +299,8 @@ class LoggingConfig:
 class RunConfig:
     """Where and how to compute: torch device and dtype of the controller, the number of robots
     simulated together, the divergence bound [m] that stops a robot, what to do with forward-Euler
-    products >= 1, and the torch CPU threads (1 is fastest for small batches)."""
+    products >= 1, the torch CPU threads (1 is fastest for small batches) and the share of steps
+    with a saturated torque above which a run is reported "saturated" (not ok; 1 turns it off)."""
 
     device: str = "cpu"
     dtype: DType = "float64"
@@ -304,6 +308,7 @@ class RunConfig:
     divergence_bound_m: float = 0.1
     stability_policy: StabilityPolicy = "raise"
     threads: int = 1
+    saturation_limit: float = 0.05  # share of the steps in [0, 1]
 
 
 @dataclass
@@ -385,8 +390,12 @@ class ExperimentConfig:
         assert not isinstance(self.controller, ObserverControllerConfig)
         return self._spec(self.controller, FilterSpec, "controller", prefix="filter_")
 
-    def null_space_gains(self) -> NullSpaceGains:
-        return self._spec(self.controller.null_space, NullSpaceGains, "controller.null_space")
+    def null_space_gains(self, n_dof: int | None = None) -> NullSpaceGains:
+        """The posture gains; a per-robot one as ``(B, n_dof)`` rows (each robot's one value or one per
+        joint; without ``n_dof``, as wide as its widest row)."""
+        ns = self.controller.null_space
+        width = n_dof or max(_row_width(ns.Kp), _row_width(ns.Kv))
+        return self._spec(ns, NullSpaceGains, "controller.null_space", width=width)
 
     def filtered_gains(self) -> FilteredGains:
         assert isinstance(self.controller, FilteredControllerConfig)
@@ -396,12 +405,13 @@ class ExperimentConfig:
         assert isinstance(self.controller, LagrangianControllerConfig)
         return self._spec(self.controller, LagrangianGains, "controller", width=6)
 
-    def controller_specs(self) -> dict[str, Any]:
-        """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``,
-        ``gains``, and ``networks`` (the learning controllers) and ``filter`` (the filtered-velocity ones)."""
+    def controller_specs(self, n_dof: int | None = None) -> dict[str, Any]:
+        """The specs the constructor of ``controller.type`` takes, as keyword arguments: ``null_space``
+        (for an arm of ``n_dof`` joints), ``gains``, and ``networks`` (the learning controllers) and
+        ``filter`` (the filtered-velocity ones)."""
         kind = self.controller.type
         specs: dict[str, Any] = {
-            "null_space": self.null_space_gains(),
+            "null_space": self.null_space_gains(n_dof),
             "gains": self._spec(self.controller, _GAINS_SPECS[kind], "controller", width=6),
         }
         if kind != "lagrangian":
@@ -412,6 +422,21 @@ class ExperimentConfig:
 
     def _spec(self, section: Any, spec: type[_Spec], key: str, **kwargs: Any) -> _Spec:
         return section_spec(section, spec, self.run.batch_size, key, **kwargs)
+
+
+_MAX_SPREAD = 10.0  # a per-robot spread beyond a factor of 11 is no longer a robustness study
+
+
+def _row_width(value: Gain) -> int:
+    """The per-joint width of a per-robot gain's rows (1: one value per robot)."""
+    if isinstance(value, PerRobot):
+        rows = value.per_robot or []
+        lists = [len(v) for v in rows if isinstance(v, list)]
+        if lists:
+            return max(lists)
+        if isinstance(value.value, list):
+            return len(value.value)
+    return 1
 
 
 def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
@@ -435,8 +460,11 @@ def resolve_gain(value: Gain, batch: int, name: str, width: int = 1):
             raise ConfigError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
     if value.value is None or value.spread is None:
         raise ConfigError(f"{name}: a per-robot gain needs per_robot, or value and spread")
-    if not value.spread >= 0:
-        raise ConfigError(f"{name}.spread: must be >= 0, got {value.spread!r}")
+    if not 0 <= value.spread <= _MAX_SPREAD:
+        raise ConfigError(
+            f"{name}.spread: must be in [0, {_MAX_SPREAD:g}] (gains from 1/{1 + _MAX_SPREAD:g} to {1 + _MAX_SPREAD:g} "
+            f"times the value), got {value.spread!r}"
+        )
     if isinstance(value.seed, bool) or not isinstance(value.seed, int) or value.seed < 0:
         raise ConfigError(f"{name}.seed: must be a non-negative integer, got {_short(value.seed)}")
     base = gain_tensor(value.value, name, batch, width)
@@ -724,7 +752,12 @@ def load_config(
 ) -> ExperimentConfig:
     """Load a YAML config (a file, or a preset: a controller type, optionally ``robot/type``) with
     overrides; ``robot`` picks the robot (and, for a preset name, that robot's preset)."""
+    if robot is not None:
+        from torch_nnosc.model.robot import robot_path
+
+        robot_path(robot)  # an embedded robot's name or a model file: refused here, typed, not at the first run
     robot_name = robot or "puma560"
+    user_file = False  # a file of the user's (not a preset): it may name another robot than --robot
     if path is None:
         data, source = {}, "<defaults>"
         default_preset = _preset_file("nn_observer", robot) if robot is not None and robot in ROBOTS else None
@@ -740,7 +773,7 @@ def load_config(
                 f"config file not found: {_short(path, quote=False)} (presets: {', '.join(PRESETS)}, "
                 f"for the robots {', '.join(ROBOTS)})"
             )
-        data, source = read_yaml(p), str(p)
+        data, source, user_file = read_yaml(p), str(p), preset is None
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(data).__name__}")
     data = copy.deepcopy(data)
@@ -748,11 +781,66 @@ def load_config(
         section = data.setdefault("robot", {})
         if not isinstance(section, dict):
             raise ConfigError(f"{source}: robot: expected a mapping")
+        if user_file:
+            _say_other_robot(source, section.get("model"), robot)
         section["model"] = robot
+    if robot is not None and robot not in ROBOTS and not user_file:
+        data = _preset_fitted_to_arm(data, robot, source, overrides)
     data = apply_overrides(data, overrides)
     if overrides:
         source = f"{source} with --set {_short(' '.join(overrides), quote=False)}"
     return config_from_dict(data, source)
+
+
+def _preset_fitted_to_arm(data: dict, model: str, source: str, overrides: list[str] | None) -> dict:
+    """A preset for a robot that has none of its own: the adaptation and posture gains scaled to the
+    arm's inertia (:mod:`torch_nnosc.control.arm_gains`), said in one line. The arm is the one the
+    ``--set`` keys describe (``robot.ee_site``, ``plant.control_period``); the keys themselves are
+    applied after, so a ``--set`` of a scaled gain keeps the user's value."""
+    from torch_nnosc.control.arm_gains import arm_scaling
+    from torch_nnosc.model.robot import load_robot
+
+    preset = config_from_dict(apply_overrides(copy.deepcopy(data), overrides), source)
+    robot = load_robot(model, preset.robot.ee_site)
+    scaling = arm_scaling(robot, preset.plant.control_period)
+    if not scaling.changes:
+        return data
+    data = copy.deepcopy(data)
+    if preset.controller.type != "lagrangian":
+        networks = data.setdefault("networks", {})
+        for term in _TERMS:
+            rows = getattr(preset.networks, term).F_rows or [1.0] * 6
+            networks.setdefault(term, {})["F_rows"] = [float(v) for v in np.asarray(rows) * scaling.rows]
+    if robot.is_redundant:
+        ns = data.setdefault("controller", {}).setdefault("null_space", {})
+        for key in ("Kp", "Kv"):
+            base = getattr(preset.controller.null_space, key)
+            if isinstance(base, PerRobot):
+                continue  # a per-robot study's own values
+            ns[key] = [
+                float(v) for v in np.broadcast_to(np.asarray(base, dtype=float), (robot.n_dof,)) * scaling.joints
+            ]
+    log.info(scaling.summary(robot.name, networks=preset.controller.type != "lagrangian"))
+    return data
+
+
+def _say_other_robot(source: str, model: object, robot: str) -> None:
+    """One warning when ``--robot`` replaces the robot a config file names: its gains were chosen for
+    that arm (a tuned ``best.yaml``, for one), not for this one."""
+    if model is None or model == robot:
+        return
+    try:
+        if Path(str(model)).resolve() == Path(robot).resolve():
+            return
+    except OSError:
+        pass
+    log.warning(
+        "%s names robot.model %s; --robot %s replaces it, keeping gains that were chosen for %s",
+        source,
+        _short(model, quote=False),
+        _short(robot, quote=False),
+        _short(model, quote=False),
+    )
 
 
 # --- validation -------------------------------------------------------------------------------
@@ -816,8 +904,9 @@ def _validate(cfg: ExperimentConfig, source: str) -> None:
     _validate_controller(source, cfg.controller, period)
     _validate_networks(source, cfg.networks)
     _validate_plant(source, cfg.plant)
-    _validate_trajectory(source, cfg.trajectory)
+    _validate_trajectory(source, cfg.trajectory, period)
     _validate_warmup(source, cfg.warmup, period)
+    _validate_payload(source, cfg.plant, cfg.warmup)
     _validate_identify(source, cfg.identify, period)
     _validate_run(source, cfg.logging, cfg.run)
     _validate_size(source, cfg)
@@ -892,10 +981,21 @@ def _validate_plant(source: str, p: PlantConfig) -> None:
         _at_least(source, "plant.threads", p.threads, 0, 1024)
 
 
-def _validate_trajectory(source: str, t: TrajectoryConfig) -> None:
-    """The path's sizes and times, and its three-vectors."""
+_MIN_PATH_PERIODS = 20  # control periods per period of the path: fewer cannot be tracked, nor checked
+
+
+def _validate_trajectory(source: str, t: TrajectoryConfig, control_period: float) -> None:
+    """The path's sizes and times (a period of at least ``_MIN_PATH_PERIODS`` control periods), and
+    its three-vectors."""
     for key in ("size", "period", "check_dt"):
         _positive(source, f"trajectory.{key}", getattr(t, key))
+    if t.period < _MIN_PATH_PERIODS * control_period:
+        raise _fail(
+            source,
+            "trajectory.period",
+            f"{t.period:g} s is shorter than {_MIN_PATH_PERIODS} control periods "
+            f"({_MIN_PATH_PERIODS * control_period:g} s)",
+        )
     _positive(source, "trajectory.ramp", t.ramp, allow_zero=True)
     for key in ("center_offset", "displacement"):
         if len(getattr(t, key)) != 3:
@@ -914,6 +1014,17 @@ def _validate_warmup(source: str, w: WarmupConfig, period: float) -> None:
         )
     if w.seconds > 1e6:
         raise _fail(source, "warmup.seconds", f"must be <= 1e6 s, got {w.seconds:g}")
+
+
+def _validate_payload(source: str, p: PlantConfig, w: WarmupConfig) -> None:
+    """A payload is picked up inside the run, or it is never there."""
+    if p.payload_mass > 0 and p.payload_at >= w.seconds:
+        raise _fail(
+            source,
+            "plant.payload_at",
+            f"{p.payload_at:g} s is not inside the run of warmup.seconds = {w.seconds:g} s: the payload of "
+            f"{p.payload_mass:g} kg would never be picked up",
+        )
 
 
 def _validate_identify(source: str, ident: IdentifyConfig, period: float) -> None:
@@ -952,12 +1063,20 @@ def _validate_online(source: str, cfg: ExperimentConfig) -> None:
 
 
 def _validate_run(source: str, lg: LoggingConfig, r: RunConfig) -> None:
-    """The logging strides, the batch size, the threads, the divergence bound and the device."""
+    """The logging strides, the batch size, the threads, the divergence bound, the saturation limit and
+    the device."""
     _at_least(source, "logging.stride", lg.stride, 1)
     _at_least(source, "logging.model_stride", lg.model_stride, 0)
     _at_least(source, "run.batch_size", r.batch_size, 1, _MAX_BATCH)
     _at_least(source, "run.threads", r.threads, 1, 1024)
     _positive(source, "run.divergence_bound_m", r.divergence_bound_m)
+    if not 0.0 <= r.saturation_limit <= 1.0:  # NaN fails this too
+        raise _fail(
+            source,
+            "run.saturation_limit",
+            f"must be a share of the steps in [0, 1] (0.05: 5 %; 1 turns the check off), "
+            f"got {_short(r.saturation_limit)}",
+        )
     _check_device(source, r.device)
 
 

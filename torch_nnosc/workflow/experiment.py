@@ -20,11 +20,16 @@ is marked diverged at that time (its metrics stop there); the run stops when eve
 diverged or when the controller/plant raises (non-finite values, a singular Jacobian), and
 reports ``status = "diverged"`` with the time and the reason.
 
-Saturation: a run whose commanded torques exceed the limits on ``SATURATION_WARNING`` (10 %) of its
-steps or more stays ``status = "ok"`` (it did not diverge: it is finite and within its bound) but is
-not reported as plain ok: ``RunMetrics.warnings`` says so, and ``nnosc`` prints it with the pass. A
-controller that saturates that often is a bang-bang one (torque chatter between the limits), whatever
-its position error; the first pass from zero weights saturates on well under 1 % of its steps.
+Saturation: a run whose commanded torques exceed the limits on more than ``run.saturation_limit``
+(default 5 %) of its steps, and for ``SATURATION_GRACE_S`` (0.25 s) or more in all, reports ``status
+= "saturated"``: it is finite and within its bound, but a controller that saturates that often is a
+bang-bang one (torque chatter between the limits), whatever its position error, so the run is not
+ok. The message names the share, the limit, the robots and the joint that saturated most. Divergence
+wins over saturation (``"diverged"``). The grace is for the start from zero weights, which saturates
+in one burst of up to 0.14 s (the Panda's presets): in a pass of under 3 s that burst alone is over
+5 % of the steps. An ok run past the limit for less than the grace, or past ``SATURATION_WARNING``
+(10 %) under a higher limit, carries a ``RunMetrics.warnings`` line. The presets' 60 s first passes
+saturate on well under 1 % of their steps (the most, the Panda's nn_filtered: 0.23 %).
 
 Payload: when the plant picks up a payload at ``payload_at > 0``, the metrics give the error
 level before the step (max ‖e_pos‖ over the second before it), the peak after it, the recovery
@@ -52,7 +57,7 @@ from torch_nnosc._checks import TensorLike
 from torch_nnosc._machine import describe
 from torch_nnosc.control.controllers import TaskSpaceController, _NNController
 from torch_nnosc.control.trajectory import Trajectory
-from torch_nnosc.errors import NNOSCError
+from torch_nnosc.errors import ConfigError, NNOSCError
 from torch_nnosc.model.dynamics import TaskSpaceDynamics
 from torch_nnosc.model.kinematics import Kinematics, rotation_angle
 from torch_nnosc.model.linalg import jacobian_inverse_tensor
@@ -91,14 +96,19 @@ LABELS = {
     "nn_observer": "NN with velocity observer",
 }
 _CHUNK = 512  # steps of true tool poses held before their errors are computed
-SATURATION_WARNING = 0.10  # share of saturated steps from which a run is reported with a warning
+SATURATION_LIMIT = 0.05  # default run.saturation_limit: a larger share of saturated steps is not ok
+SATURATION_WARNING = 0.10  # share of saturated steps from which an ok run (limit raised) gets a warning
+# saturated time [s] a run needs before it is called saturated: the start from zero weights saturates
+# in one burst (0.14 s for the Panda's nn_filtered preset, 0.1 s for its nn_observer, 0.03-0.05 s on the
+# PUMA's), which is most of the share of a short run but not a bang-bang controller
+SATURATION_GRACE_S = 0.25
 
 
 @dataclass
 class RunMetrics:
     """Summary of one run (worst robot of the batch). Errors from the plant's ground truth."""
 
-    status: str = "ok"  # "ok" or "diverged"
+    status: str = "ok"  # "ok", "saturated" (more saturated steps than saturation_limit) or "diverged"
     message: str = ""
     seconds: float = 0.0  # simulated time completed [s]
     max_pos_mm: float = math.nan
@@ -109,6 +119,8 @@ class RunMetrics:
     rms_pos_mm_after_first_period: float = math.nan
     max_ori_deg_after_first_period: float = math.nan
     saturation_fraction: float = 0.0  # share of steps with any joint commanded beyond its torque limit
+    saturation_limit: float = SATURATION_LIMIT  # the share above which the run was reported "saturated"
+    joint_saturation_fraction: list = field(default_factory=list)  # (n_dof,) each joint's share, worst robot
     max_torque_step: float = 0.0  # largest |τ[k] − τ[k−1]| of the commanded torques after the first period [N m]
     diverged_robots: int = 0  # robots of the batch that crossed the divergence bound
     per_robot_max_pos_mm: list = field(default_factory=list)  # (B,) max ‖e_pos‖ of each robot
@@ -120,7 +132,7 @@ class RunMetrics:
     payload: dict = field(default_factory=dict)  # level_mm, peak_mm, recovery_s, lasting_mm (payload_at > 0)
     weight_norms: dict = field(default_factory=dict)  # final ‖Ŵ_p‖, ‖V̂_p‖
     model_error: dict = field(default_factory=dict)  # g_rel_mean/max, M_rel_mean/max, g_plus_tau_rel_mean
-    warnings: list = field(default_factory=list)  # what makes an "ok" run suspect (saturation), one line each
+    warnings: list = field(default_factory=list)  # what makes a run suspect beyond its status, one line each
     wall_seconds: float = 0.0
 
     def to_dict(self) -> dict:
@@ -179,6 +191,7 @@ def closed_loop_run(
     progress: Progress | None = None,
     progress_every: int = 200,
     on_step: Callable[[int, torch.Tensor], None] | None = None,
+    saturation_limit: float = SATURATION_LIMIT,
 ) -> RunRecord:
     """Run ``controller`` on ``plant`` along ``trajectory`` for ``seconds`` from ``q0`` at rest.
 
@@ -188,12 +201,16 @@ def closed_loop_run(
         stride: record torques and weight norms (and log) every ``stride`` steps.
         model_stride: compare the networks' ĝx, M̂x with the model every ``model_stride`` steps (0: off).
         divergence_bound_m: a robot whose ‖e_pos‖ exceeds it is marked diverged.
+        saturation_limit: a run with a commanded torque beyond a limit on more than this share of its
+            steps (worst robot) reports ``status = "saturated"``; in [0, 1], 1 turns the check off.
         progress: ``progress(steps_done, steps_total, current ‖e_pos‖ [mm])`` every ``progress_every`` steps.
         on_step: ``on_step(k, q_measured)`` after step ``k``'s control and plant step, with the reading
             the controller was given (a recorder: it may read ``controller.last`` and the plant's torques).
     """
+    if not 0.0 <= saturation_limit <= 1.0:  # NaN too
+        raise ConfigError(f"saturation_limit: must be a share in [0, 1], got {saturation_limit!r}")
     logger = logger or NullLogger()
-    run = _Run(plant, controller, trajectory, seconds, stride, model_stride, divergence_bound_m)
+    run = _Run(plant, controller, trajectory, seconds, stride, model_stride, divergence_bound_m, saturation_limit)
     q = run.start(q0)
     wall0 = time.perf_counter()
     run.loop(q, logger, step_offset, progress, progress_every, on_step)
@@ -219,9 +236,11 @@ class _Run:
         stride: int,
         model_stride: int,
         divergence_bound_m: float,
+        saturation_limit: float = SATURATION_LIMIT,
     ):
         self.plant, self.controller, self.trajectory = plant, controller, trajectory
         self.stride, self.model_stride, self.bound = stride, model_stride, divergence_bound_m
+        self.saturation_limit = saturation_limit
         dt = self.dt = plant.control_period
         n = self.n = int(round(seconds / dt))
         B, n_dof = self.B, self.n_dof = plant.batch_size, plant.robot.n_dof
@@ -259,6 +278,7 @@ class _Run:
         self.model_at: list[int] = []  # the model steps reached, and the state and estimates at each
         self.model_samples: dict[str, list[torch.Tensor]] = {name: [] for name in ("q", "qd", "g", "M", "tau")}
         self.sat_rows, self.max_step, self.step_ratio = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.sat_joints = np.zeros((B, n_dof))  # saturated steps of each robot's joints
         self.null_dev = 0.0  # the largest null-space posture deviation [rad]
         self.limit = plant.torque_limit
         self.first_period = int(round(trajectory.period / dt))
@@ -441,7 +461,9 @@ class _Run:
             return
         live = (start + np.arange(c))[:, None] < self.diverged_at[None, :]  # (c, B): a diverged robot stops counting
         taus = tau_chunk[1 : c + 1]
-        self.sat_rows += ((np.abs(taus) > limit).any(axis=2) & live).sum(axis=0)
+        over = (np.abs(taus) > limit) & live[:, :, None]  # (c, B, n)
+        self.sat_rows += over.any(axis=2).sum(axis=0)
+        self.sat_joints += over.sum(axis=0)
         jumps = np.abs(np.diff(tau_chunk[: c + 1], axis=0)) * live[:, :, None]  # (c, B, n): |τ[k] − τ[k−1]|
         first = max(self.first_period - start, 0)
         if first < c:
@@ -527,22 +549,60 @@ class _Run:
         return metrics
 
     def _robot_metrics(self, metrics: RunMetrics) -> None:
-        """Divergence, saturation and torque steps per robot and their worst, with the saturation warning."""
+        """Divergence, saturation and torque steps per robot and their worst; a run with a robot that
+        saturated on more than ``saturation_limit`` of its steps, for ``SATURATION_GRACE_S`` or more in
+        all, becomes ``"saturated"`` (when it did not diverge)."""
         done, diverged = self.done, self.diverged_at < self.n
         metrics.diverged_robots = int(diverged.sum())
         metrics.saturation_fraction = float(self.sat_rows.max() / max(done, 1))
+        metrics.saturation_limit = self.saturation_limit
+        metrics.joint_saturation_fraction = (self.sat_joints.max(axis=0) / max(done, 1)).tolist()
         metrics.max_torque_step = float(self.max_step.max())
         metrics.per_robot_saturation_fraction = (self.sat_rows / max(done, 1)).tolist()
         metrics.per_robot_max_torque_step = self.max_step.tolist()
         metrics.per_robot_torque_step_ratio = self.step_ratio.tolist()
         metrics.per_robot_diverged = diverged.tolist()
-        if done and metrics.saturation_fraction >= SATURATION_WARNING:
-            fractions = self.sat_rows / done
-            robots = f" (robots {np.flatnonzero(fractions >= SATURATION_WARNING)[:8].tolist()})" if self.B > 1 else ""
-            metrics.warnings.append(
-                f"the commanded torque saturated on {100 * metrics.saturation_fraction:.1f} % of the steps{robots}: "
-                "bang-bang torque between the limits rather than tracking (see the gains)"
+        share = metrics.saturation_fraction
+        if not done or share == 0.0:
+            return
+        past = self.sat_rows / done > self.saturation_limit
+        lasting = past & (self.sat_rows * self.dt >= SATURATION_GRACE_S)
+        if lasting.any():
+            line = self._saturation_line(share, lasting)
+            if metrics.status == "ok":
+                metrics.status, metrics.message = "saturated", line
+            else:  # divergence wins; the saturation may be why
+                metrics.warnings.append(line)
+        elif past.any() or share >= SATURATION_WARNING:  # a burst too short to count, or a limit raised past 10 %
+            metrics.warnings.append(self._saturation_line(share, past | (self.sat_rows / done >= SATURATION_WARNING)))
+
+    def _saturation_line(self, share: float, robots: np.ndarray) -> str:
+        """What saturated: the share of the steps against ``run.saturation_limit`` (and the grace), the
+        robots (``robots``: a mask), the joint that saturated most, and what to change."""
+        limit, done = self.saturation_limit, max(self.done, 1)
+        worst = int(np.argmax(self.sat_joints.max(axis=0)))
+        names = self.plant.robot.joint_names
+        joint = names[worst] if worst < len(names) else f"joint {worst}"
+        who = f" (robots {np.flatnonzero(robots)[:8].tolist()})" if self.B > 1 else ""
+        seconds = float(self.sat_rows.max()) * self.dt
+        against = f"run.saturation_limit = {limit:g} ({100 * limit:g} %)"
+        if share <= limit:
+            verdict = f"within {against}"
+        elif seconds < SATURATION_GRACE_S:
+            verdict = (
+                f"more than {against} but for {seconds:.3f} s in all, under the {SATURATION_GRACE_S:g} s a run "
+                "must saturate to be reported saturated (the start from zero weights saturates in a burst)"
             )
+        else:
+            verdict = f"more than {against}"
+        joint_share = self.sat_joints[:, worst].max() / done
+        line = f"the commanded torque saturated on {100 * share:.1f} % of the steps{who}, {verdict}; most on {joint} "
+        if seconds < SATURATION_GRACE_S:
+            return line + f"({100 * joint_share:.1f} %)"
+        return line + (
+            f"({100 * joint_share:.1f} %): bang-bang torque between the limits rather than tracking (lower the "
+            "gains or raise the torque limits; --set run.saturation_limit=1 turns the check off)"
+        )
 
     def record(self, metrics: RunMetrics) -> RunRecord:
         """The run's time series with ``metrics``."""
@@ -661,6 +721,7 @@ class Experiment:
             divergence_bound_m=self.cfg.run.divergence_bound_m,
             progress=progress,
             on_step=on_step,
+            saturation_limit=self.cfg.run.saturation_limit,
         )
 
     def warmup(
@@ -673,7 +734,9 @@ class Experiment:
     ) -> list[RunRecord]:
         """Warm-up passes ``start_pass .. passes-1``; ``on_pass(index, record)`` after each (checkpoints).
 
-        Stops early if a pass diverges. The Lagrangian baseline does not learn; its passes still run.
+        Stops early after a pass that is not ok: one that diverged, or saturated (its weights are finite,
+        but a bang-bang pass teaches nothing worth more passes). The Lagrangian baseline does not learn;
+        its passes still run.
         """
         passes = self.cfg.warmup.passes if passes is None else passes
         records = []
@@ -711,11 +774,15 @@ def run_table1(
 ) -> dict:
     """Warm up and measure every controller of ``configs`` (name -> config); Table 1 as a dict.
 
-    Returns ``{"controllers": {name: {"max_pos_mm", "max_ori_deg", "rms_pos_mm", "status",
-    "payload", "measured": metrics, "passes": [metrics, ...]}}, "paper": PAPER_TABLE1, "machine":
-    versions and CPU (:func:`torch_nnosc._machine.describe`), "wall_seconds": s}``.
-    Learning controllers get ``warmup.passes`` passes; the Lagrangian baseline (nothing to learn)
-    goes straight to its measured run.
+    Returns ``{"controllers": {name: {"max_pos_mm", "max_ori_deg", "rms_pos_mm", "status", "message",
+    "saturation_fraction", "payload", "failed_pass", "measured": metrics, "passes": [metrics, ...]}},
+    "paper": PAPER_TABLE1, "machine": versions and CPU (:func:`torch_nnosc._machine.describe`),
+    "wall_seconds": s}``. Learning controllers get ``warmup.passes`` passes; the Lagrangian baseline
+    (nothing to learn) goes straight to its measured run.
+
+    A controller whose warm-up pass ``k`` (1-based) diverged or saturated has no measured run: its row
+    has ``failed_pass = k``, that pass's status and ``message`` (why), NaN errors and ``measured =
+    None`` (the pass's metrics stay in ``passes``); otherwise ``failed_pass`` is ``None``.
     """
     # the maxima depend on the CPU's instruction set (summation order): the file says which one
     out: dict = {"controllers": {}, "paper": PAPER_TABLE1, "machine": describe()}
@@ -739,15 +806,16 @@ def run_table1(
             on_pass=on_pass,
             progress_factory=functools.partial(progress_factory, name) if progress_factory else None,
         )
-        diverged = records and records[-1].metrics.status != "ok"
-        measured = (
-            records[-1]
-            if diverged
-            else exp.run(progress=progress_factory(name, passes, passes) if progress_factory else None)
-        )
-        m = measured.metrics
+        if records and records[-1].metrics.status != "ok":
+            # the warm-up stopped at a failed pass: what was measured there is not Table 1's measured run
+            out["controllers"][name] = _failed_row(cfg, exp.plant.robot.name, records)
+            if report:
+                report(f"{name}: no measured run: warm-up pass {len(records)} {records[-1].metrics.status}")
+            continue
+        m = exp.run(progress=progress_factory(name, passes, passes) if progress_factory else None).metrics
         out["controllers"][name] = {
             **table_row(cfg.controller.type, exp.plant.robot.name, m),
+            "failed_pass": None,
             "null_space_max_rad": m.null_space_max_rad,
             "measured": m.to_dict(),
             "passes": [r.metrics.to_dict() for r in records],
@@ -763,6 +831,24 @@ def run_table1(
     return out
 
 
+def _failed_row(cfg: ExperimentConfig, robot: str, records: list[RunRecord]) -> dict:
+    """The Table 1 entry of a controller whose last warm-up pass failed: that pass's status and why, no
+    errors (NaN) and no measured run."""
+    last = records[-1].metrics
+    k = len(records)  # the warm-up starts at pass 1 and stops at the failed one
+    row = table_row(cfg.controller.type, robot, RunMetrics(status=last.status))
+    row.update(
+        saturation_fraction=last.saturation_fraction,
+        message=last.message,  # why (failed_pass says where)
+        failed_pass=k,
+        null_space_max_rad=math.nan,
+        measured=None,
+        passes=[r.metrics.to_dict() for r in records],
+        config=config_to_dict(cfg),
+    )
+    return row
+
+
 def table_row(kind: str, robot: str, m: RunMetrics) -> dict:
     """One controller's entry of a Table 1 result (what :func:`format_table1` prints)."""
     return {
@@ -772,13 +858,35 @@ def table_row(kind: str, robot: str, m: RunMetrics) -> dict:
         "max_ori_deg": m.max_ori_deg,
         "rms_pos_mm": m.rms_pos_mm,
         "status": m.status,
+        "message": m.message,
+        "saturation_fraction": m.saturation_fraction,
         "payload": m.payload,
     }
 
 
+def _cell(value: Any, digits: int) -> str:
+    """A table number, or "-" where there is none (NaN: no measured run, or it failed at once)."""
+    return f"{value:.{digits}f}" if isinstance(value, (int, float)) and math.isfinite(value) else "-"
+
+
+def _flag(r: dict) -> str:
+    """What the row's label says besides the controller: how it failed, or a saturation warning."""
+    share = r.get("saturation_fraction", (r.get("measured") or {}).get("saturation_fraction", 0.0))
+    if r.get("failed_pass"):
+        return f" ({r['status']} in warm-up pass {r['failed_pass']}: not measured)"
+    if r["status"] == "saturated":
+        return f" (saturated {100 * share:.0f} %: not ok)"
+    if r["status"] != "ok":
+        return f" ({r['status']})"
+    if (r.get("measured") or {}).get("warnings"):
+        return f" (warning: saturated {100 * share:.0f} %)"
+    return ""
+
+
 def format_table1(result: dict) -> str:
     """Table 1 (max errors of the measured run) beside the paper's real-robot figures, with the
-    payload recovery columns when a payload was picked up."""
+    payload recovery columns when a payload was picked up. A row that is not ok says so in its label
+    (a warm-up pass that failed: which one, and no numbers)."""
     ctrls = result["controllers"]
     with_payload = any(r.get("payload") for r in ctrls.values())
     head = "| controller | max ‖e_pos‖ (mm) | max ‖e_ori‖ (deg) | RMS ‖e_pos‖ (mm) | paper (mm / deg) |"
@@ -791,17 +899,15 @@ def format_table1(result: dict) -> str:
         kind = r.get("type", name)
         paper = PAPER_TABLE1.get(kind, {}) if r.get("robot", "puma560") == "puma560" else {}
         ref = f"{paper['max_pos_mm']:.2f} / {paper['max_ori_deg']:.2f}" if paper else "-"
-        flag = "" if r["status"] == "ok" else " (diverged)"
-        if not flag and (r.get("measured") or {}).get("warnings"):
-            flag = f" (saturated {100 * r['measured']['saturation_fraction']:.0f} %)"
         label = LABELS.get(kind, name) + (f", {r['label']}" if r.get("label") else "")
-        row = f"| {label}{flag} | {r['max_pos_mm']:.2f} | {r['max_ori_deg']:.3f} | {r['rms_pos_mm']:.2f} | {ref} |"
+        row = (
+            f"| {label}{_flag(r)} | {_cell(r['max_pos_mm'], 2)} | {_cell(r['max_ori_deg'], 3)} | "
+            f"{_cell(r['rms_pos_mm'], 2)} | {ref} |"
+        )
         if with_payload:
             p = r.get("payload") or {}
             rec = p.get("recovery_s")
-            row += (
-                f" {p.get('peak_mm', math.nan):.2f} | {'not recovered' if rec is None else f'{rec:.2f}'} | "
-                f"{p.get('lasting_mm', math.nan):.2f} |"
-            )
+            recovery = "-" if not p else ("not recovered" if rec is None else f"{rec:.2f}")
+            row += f" {_cell(p.get('peak_mm', math.nan), 2)} | {recovery} | {_cell(p.get('lasting_mm', math.nan), 2)} |"
         rows.append(row)
     return "\n".join(rows)

@@ -48,11 +48,19 @@ import numpy as np
 import torch
 from scipy.signal import lfilter
 
-from torch_nnosc._checks import check_memory
+from torch_nnosc._checks import check_memory, finite_number
 from torch_nnosc._io import ensure_file_target
 from torch_nnosc.control.controllers import TaskSpaceController, _NNController
 from torch_nnosc.control.networks import joint_features
-from torch_nnosc.errors import CheckpointError, ConfigError, DivergenceError, NonFiniteError, OutputError, ShapeError
+from torch_nnosc.errors import (
+    CheckpointError,
+    ConfigError,
+    DeviceError,
+    DivergenceError,
+    NonFiniteError,
+    OutputError,
+    ShapeError,
+)
 from torch_nnosc.workflow.checkpoint import load_controller, save_checkpoint
 from torch_nnosc.workflow.config import ExperimentConfig, IdentifyConfig, config_from_dict, config_to_dict
 from torch_nnosc.workflow.experiment import Experiment, RunMetrics
@@ -243,6 +251,20 @@ def regression_rows(
     return Phi_g, Phi_tau, Y, Phi_tau0
 
 
+def _check_regressor(x: object, name: str) -> None:
+    """One array of :func:`refit_output_layers`: a dense, real floating-point CPU tensor (the solve
+    and its report run in float64 on the CPU, with numpy)."""
+    where = f"refit_output_layers: {name}"
+    if not isinstance(x, torch.Tensor):
+        raise ShapeError(f"{where} must be a torch.Tensor (B, N, k), got {type(x).__name__}")
+    if x.layout != torch.strided:
+        raise ShapeError(f"{where} must be a dense tensor, got layout {x.layout}")
+    if x.dtype not in (torch.float32, torch.float64):
+        raise ShapeError(f"{where} must be torch.float32 or torch.float64, got {x.dtype}")
+    if x.device.type != "cpu":
+        raise DeviceError(f"{where} must be on the CPU, got a tensor on {x.device}")
+
+
 def refit_output_layers(
     Phi_g: torch.Tensor,
     Phi_tau: torch.Tensor,
@@ -272,10 +294,19 @@ def refit_output_layers(
         ``(W_g (B, N2g, m), W_τ (B, N2t, m), report)``.
 
     Raises:
-        ShapeError: inconsistent shapes or no rows. NonFiniteError: NaN or Inf in the input.
-        ConfigError: a negative ridge or weight, or a regression singular even with the ridge. A
-        poorly conditioned fit does not raise: ``report.condition`` and ``report.warnings`` say so.
+        ShapeError: an argument that is not a dense float32/float64 tensor, inconsistent shapes, or
+        nothing to fit (no robots, rows, features or outputs). DeviceError: a tensor not on the CPU.
+        NonFiniteError: NaN or Inf in the input. ConfigError: a ridge, weight or ``cond_warning``
+        that is not a finite number (>= 0; ``cond_warning`` > 0), or a regression singular even with
+        the ridge. A poorly conditioned fit does not raise: ``report.condition`` and ``report.warnings``
+        say so.
     """
+    for name, x in (("Phi_g", Phi_g), ("Phi_tau", Phi_tau), ("Y", Y), ("Phi_tau0", Phi_tau0)):
+        if x is not None or name != "Phi_tau0":
+            _check_regressor(x, name)
+    ridge = finite_number(ridge, "refit_output_layers: ridge", allow_zero=True)
+    constraint_weight = finite_number(constraint_weight, "refit_output_layers: constraint_weight", allow_zero=True)
+    cond_warning = finite_number(cond_warning, "refit_output_layers: cond_warning")
     if Phi_g.ndim != 3 or Phi_tau.ndim != 3 or Y.ndim != 3:
         raise ShapeError("refit_output_layers: Phi_g, Phi_tau and Y must be (B, N, k) tensors")
     B, N, kg = Phi_g.shape
@@ -288,11 +319,10 @@ def refit_output_layers(
         raise ShapeError(
             f"refit_output_layers: Phi_tau0 {tuple(Phi_tau0.shape)} does not fit Phi_tau {tuple(Phi_tau.shape)}"
         )
-    if N == 0:
-        raise ShapeError("refit_output_layers: no data rows")
-    if not (ridge >= 0 and constraint_weight >= 0 and math.isfinite(ridge) and math.isfinite(constraint_weight)):
-        raise ConfigError(
-            f"refit_output_layers: ridge {ridge!r} and constraint_weight {constraint_weight!r} must be >= 0"
+    if N == 0 or B == 0 or Phi_g.shape[2] + Phi_tau.shape[2] == 0 or Y.shape[2] == 0:
+        raise ShapeError(
+            f"refit_output_layers: nothing to fit: Phi_g {tuple(Phi_g.shape)}, Phi_tau {tuple(Phi_tau.shape)}, "
+            f"Y {tuple(Y.shape)} (no robots, rows, features or outputs)"
         )
     for name, x in (("Phi_g", Phi_g), ("Phi_tau", Phi_tau), ("Y", Y), ("Phi_tau0", Phi_tau0)):
         if x is not None and not bool(torch.isfinite(x).all()):
@@ -507,7 +537,7 @@ def _logged_runs(
                 f"saturated {100 * metrics.saturation_fraction:.2f} %, {metrics.status}"
             )
         if metrics.status != "ok":
-            raise DivergenceError(f"the logged {shape} run diverged: {metrics.message} (nothing written)")
+            raise DivergenceError(f"the logged {shape} run {metrics.status}: {metrics.message} (nothing written)")
         logs.append(lg)
     controller.load_state_dict(saved)
     return logs, runs

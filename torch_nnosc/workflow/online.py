@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torch_nnosc._io import atomic_write_json, ensure_dir, ensure_file_target, refuse_replacing_inputs
+from torch_nnosc._io import atomic_write_json, claim_outputs, ensure_dir, ensure_file_target
 from torch_nnosc.control.controllers import TaskSpaceController
 from torch_nnosc.control.trajectory import Trajectory
 from torch_nnosc.errors import CheckpointError, ConfigError, OutputError
@@ -36,9 +36,9 @@ from torch_nnosc.model.kinematics import Kinematics
 from torch_nnosc.model.robot import RobotDescription
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_trajectory
-from torch_nnosc.workflow.checkpoint import LoadedController, check_robot_argument, file_sha256, load_controller
+from torch_nnosc.workflow.checkpoint import LoadedController, file_sha256, load_controller
 from torch_nnosc.workflow.config import ExperimentConfig, config_to_dict
-from torch_nnosc.workflow.plots import save_online_figures
+from torch_nnosc.workflow.plots import ONLINE_FIGURES, save_online_figures
 
 __all__ = ["OnlineReport", "run_online_checkpoint", "arms_differ"]
 
@@ -69,8 +69,11 @@ def arms_differ(a: RobotDescription, b: RobotDescription, tol: float = 1e-9) -> 
     return None
 
 
-def _outputs(checkpoint: Path, out_dir: str | os.PathLike | None, record: str | os.PathLike | None):
-    """The output folder and recording path, checked before any work: nothing replaced."""
+def _outputs(
+    checkpoint: Path, out_dir: str | os.PathLike | None, record: str | os.PathLike | None, overwrite: bool = False
+):
+    """The output folder and recording path, checked before any work: no input replaced, no earlier
+    run's metrics or figures unless ``overwrite``, and never a recording."""
     if out_dir is None:
         stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
         out = checkpoint.parent / f"online-{stamp}"
@@ -79,11 +82,10 @@ def _outputs(checkpoint: Path, out_dir: str | os.PathLike | None, record: str | 
     recording = Path(record) if record is not None else out / _RECORDING
     if record is not None:
         ensure_file_target(recording, "--record file")
-    refuse_replacing_inputs(
-        {"--checkpoint": checkpoint}, {"metrics.json in --out": out / "metrics.json", "recording": recording}
-    )
-    if (out / "metrics.json").exists():
-        raise OutputError(f"--out {out} holds another run's metrics.json: choose a new folder")
+    writes = {f"{name} in --out": out / name for name in ("metrics.json", *ONLINE_FIGURES)}
+    inputs = {"--checkpoint": checkpoint}
+    claim_outputs("nnosc run", inputs, writes, overwrite=overwrite)  # an earlier run's metrics and figures
+    claim_outputs("nnosc run", inputs, {"recording": recording}, overwrite=True)  # an input, or a recording
     if recording.exists():
         raise OutputError(f"recording {recording} exists: a recording is never replaced; choose another path")
     return out, recording
@@ -100,6 +102,7 @@ def run_online_checkpoint(
     adapt: bool = True,
     overrides: list[str] | None = None,
     tensorboard: bool | None = None,
+    overwrite: bool = False,
 ) -> OnlineReport:
     """Run the checkpoint's controller on the robot at ``url`` (``franka://HOST`` or ``sim://``).
 
@@ -112,6 +115,8 @@ def run_online_checkpoint(
         adapt: adapt the weights online (``--no-adapt``: frozen).
         overrides: ``KEY=VALUE`` of the saved config (``safety.*``, ``online.*``, gains); kept in the
             recording, so that its replay rebuilds the same controller.
+        overwrite: replace an earlier run's ``metrics.json`` and figures in ``out_dir`` (a recording
+            is never replaced).
 
     Raises (before connecting): :class:`CheckpointError` (a checkpoint of another arm, or of an
     arm with the other gravity convention), :class:`ConfigError`, :class:`OutputError`,
@@ -121,10 +126,8 @@ def run_online_checkpoint(
     """
     ckpt_path = Path(checkpoint)
     parsed = _parsed_url(url)
-    out, recording = _outputs(ckpt_path, out_dir, record)
-    loaded = load_controller(ckpt_path, batch_size=1, adapt=adapt, overrides=overrides)
-    if robot is not None:
-        check_robot_argument(loaded.checkpoint, robot, str(ckpt_path))
+    out, recording = _outputs(ckpt_path, out_dir, record, overwrite)
+    loaded = load_controller(ckpt_path, batch_size=1, adapt=adapt, overrides=overrides, model_file=robot)
     arm = _robot_arm(parsed, url, loaded.controller, ckpt_path)
     cfg = loaded.config
     seconds = _seconds(cfg.online.seconds if seconds is None else seconds)

@@ -33,6 +33,12 @@ _TERM_LABELS = {"M": r"$\hat M_x$", "B": r"$\hat B_x$", "g": r"$\hat g_x$", "tau
 _TERM_STYLES = {"M": "-", "B": "-", "g": "--", "tau": ":"}
 
 
+# every figure file a command may write, for the check of its outputs before any work
+RUN_FIGURES = ("fig4_path_xy.png", "fig5_position_error.png", "fig6_orientation_error.png", "fig7_8_weight_norms.png")
+ONLINE_FIGURES = ("online_error.png", "online_torque.png", "online_timing.png")
+REPLAY_FIGURE = "replay_torque.png"
+
+
 def _pyplot() -> ModuleType:
     import matplotlib
 

@@ -19,14 +19,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from torch_nnosc._io import ensure_dir, refuse_replacing_inputs
-from torch_nnosc.errors import CheckpointError, OutputError
+from torch_nnosc._io import claim_outputs, ensure_dir
+from torch_nnosc.errors import CheckpointError
 from torch_nnosc.hardware.loop import OnlineResult
 from torch_nnosc.hardware.recorder import Recording, read_recording
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.checkpoint import file_sha256, load_controller
 from torch_nnosc.workflow.config import config_to_dict
-from torch_nnosc.workflow.plots import save_online_figures, save_replay_figure
+from torch_nnosc.workflow.plots import ONLINE_FIGURES, REPLAY_FIGURE, save_online_figures, save_replay_figure
 
 __all__ = ["ReplayReport", "replay"]
 
@@ -53,12 +53,12 @@ def _check_checkpoint(recording: str | os.PathLike, ckpt_path: Path, meta: dict)
         )
 
 
-def _out_folder(recording: Path, ckpt_path: Path, out_dir: str | os.PathLike | None) -> Path:
-    """``out_dir``, else ``<recording>-replay`` beside it; a default folder that holds files is refused."""
+def _out_folder(recording: Path, ckpt_path: Path, out_dir: str | os.PathLike | None, overwrite: bool) -> Path:
+    """``out_dir``, else ``<recording>-replay`` beside it; an earlier replay's figures there are
+    replaced only with ``overwrite``, the recording and the checkpoint never."""
     out = Path(out_dir) if out_dir is not None else recording.with_name(recording.stem + "-replay")
-    if out_dir is None and out.is_dir() and any(out.iterdir()):
-        raise OutputError(f"{out} holds an earlier replay's files: pass --out to write elsewhere")
-    refuse_replacing_inputs({"recording": recording, "--checkpoint": ckpt_path}, {"replay figures": out})
+    writes = {f"{name} in --out": out / name for name in (*ONLINE_FIGURES, REPLAY_FIGURE)}
+    claim_outputs("nnosc replay", {"recording": recording, "--checkpoint": ckpt_path}, writes, overwrite=overwrite)
     return out
 
 
@@ -109,11 +109,16 @@ def _as_result(rec: Recording, p: np.ndarray) -> OnlineResult:
 
 
 def replay(
-    recording: str | os.PathLike, checkpoint: str | os.PathLike, *, out_dir: str | os.PathLike | None = None
+    recording: str | os.PathLike,
+    checkpoint: str | os.PathLike,
+    *,
+    out_dir: str | os.PathLike | None = None,
+    overwrite: bool = False,
 ) -> ReplayReport:
     """Re-run the checkpoint's controller on a recording's ``q`` and targets, tick by tick; compare
     its torques with the recorded ones; write the run's figures and ``replay_torque.png`` into
-    ``out_dir`` (default ``<recording>-replay`` beside the recording).
+    ``out_dir`` (default ``<recording>-replay`` beside the recording; an earlier replay's figures
+    there are replaced only with ``overwrite``).
 
     Raises :class:`CheckpointError` when the checkpoint is not the recorded one (its SHA-256), or
     rebuilds another configuration than the recorded one.
@@ -122,7 +127,7 @@ def replay(
     meta = rec.metadata
     ckpt_path = Path(checkpoint)
     _check_checkpoint(recording, ckpt_path, meta)
-    out = _out_folder(Path(recording), ckpt_path, out_dir)
+    out = _out_folder(Path(recording), ckpt_path, out_dir, overwrite)
     loaded = load_controller(
         ckpt_path,
         batch_size=1,

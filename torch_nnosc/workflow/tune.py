@@ -18,10 +18,23 @@ Objective (minimised, in mm; :class:`Objective`): the robot's max ‖e_pos‖ ov
 plus a chatter penalty for the largest torque step beyond ``step_free`` of a joint's torque limit
 and a saturation penalty; a robot that diverged in any pass is a *failed* trial.
 
+For a redundant arm (n > 6) the space also scales the posture gains (:data:`POSTURE_SPACE`: factors on
+the base config's ``controller.null_space.Kp`` / ``Kv``, whose per-joint shape ``load_config`` fitted
+to the arm's inertia).
+
+Hand-over: after the search the best completed trials are re-run alone, best first, at the lengths
+``best.yaml`` will run (the base config's warm-up, or ``confirm_seconds``); ``best.yaml`` is written
+only for the first whose run is "ok" (not diverged, not saturated), and ``best.json`` records the
+runs (:func:`tune`).
+
 Persistence: the study lives in Optuna storage (an SQLite file by default, any SQLAlchemy URL, or
 an Optuna journal file), so rerunning the command resumes it and two processes on one storage
-share it. The outputs (``best.yaml``, ``best.json``, ``trials.csv``, ``history.png``,
-``importances.png``) are rewritten atomically after every batch.
+share it. A study is one experiment: it keeps a fingerprint of everything that changes a score
+(:func:`_fingerprint`), and a rerun with another one, or a study nnosc tune did not make, is refused
+before any simulation; a resumed run re-queues the trials a killed process of this host left running
+and a start trial lost to Ctrl-C (:func:`_recover`). The outputs (``best.json``, ``trials.csv``,
+``history.png``, ``importances.png``) are rewritten atomically after every batch, ``best.yaml`` by the
+hand-over.
 """
 
 from __future__ import annotations
@@ -33,6 +46,9 @@ import io
 import json
 import logging
 import math
+import os
+import re
+import socket
 import sys
 import time
 import warnings
@@ -42,6 +58,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+import torch
 import yaml
 
 from torch_nnosc._io import atomic_write, atomic_write_json, atomic_write_text, ensure_dir, ensure_file_target
@@ -52,6 +70,7 @@ from torch_nnosc.workflow.experiment import Experiment
 __all__ = [
     "SearchParam",
     "SEARCH_SPACES",
+    "POSTURE_SPACE",
     "search_space",
     "parse_range",
     "Objective",
@@ -62,6 +81,7 @@ __all__ = [
     "candidate_problem",
     "evaluate_batch",
     "open_storage",
+    "check_seed",
     "tune",
     "best_config",
     "write_outputs",
@@ -78,7 +98,9 @@ OUTPUT_FILES = ("best.yaml", "best.json", "trials.csv", "history.png", "importan
 @dataclass(frozen=True)
 class SearchParam:
     """One searched gain: Optuna parameter ``name``, config ``key`` (dotted), range ``[low, high]``,
-    log-uniform or uniform, and which task axes of a six-vector gain it sets (``part``)."""
+    log-uniform or uniform, and which task axes of a six-vector gain it sets (``part``). With ``scale``
+    the value is a factor on the base config's value (a scalar or a per-joint list, whose shape is
+    kept) instead of the gain itself."""
 
     name: str
     key: str
@@ -87,6 +109,7 @@ class SearchParam:
     log: bool = True
     part: Part = "all"
     unit: str = ""
+    scale: bool = False
 
     def __post_init__(self):
         for bound in ("low", "high"):
@@ -102,9 +125,14 @@ class SearchParam:
             )
         if self.part not in _PARTS:
             raise TuneError(f"search parameter {self.name}: part must be one of {', '.join(_PARTS)}, got {self.part!r}")
+        if self.scale and self.part != "all":
+            raise TuneError(f"search parameter {self.name}: a scale factor sets the whole gain (part 'all')")
 
     def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if not self.scale:  # the fingerprint of a study made before scale factors existed stays the same
+            del out["scale"]
+        return out
 
 
 P = SearchParam
@@ -152,6 +180,12 @@ SEARCH_SPACES: dict[str, tuple[SearchParam, ...]] = {
         P("filter_cutoff_hz", "controller.filter_cutoff_hz", 5.0, 200.0, unit="velocity filter cut-off [Hz]"),
     ),
 }
+#: Added to every controller's space for a redundant arm (n > 6): factors on the base config's posture
+#: gains, so that the per-joint shape the arm's inertia gave them (``load_config``) is kept.
+POSTURE_SPACE: tuple[SearchParam, ...] = (
+    P("posture_Kp_scale", "controller.null_space.Kp", 0.05, 5.0, scale=True, unit="factor on the posture Kp"),
+    P("posture_Kv_scale", "controller.null_space.Kv", 0.05, 5.0, scale=True, unit="factor on the posture Kv"),
+)
 del P
 
 
@@ -159,24 +193,33 @@ def search_space(
     controller_type: str,
     params: Sequence[str] | None = None,
     ranges: dict[str, tuple[float, float]] | None = None,
+    redundant: bool = False,
 ) -> tuple[SearchParam, ...]:
-    """The search space of ``controller_type``: all its parameters, or the named ones (in table
-    order), with ranges replaced by ``ranges``. An unknown name, a name given twice, an empty
-    selection or an empty range is a :class:`TuneError`."""
+    """The search space of ``controller_type`` (with :data:`POSTURE_SPACE` for a ``redundant`` arm):
+    all its parameters, or the named ones (in table order), with ranges replaced by ``ranges``. An
+    unknown name, a name given twice, an empty selection or an empty range is a :class:`TuneError`."""
     if controller_type not in SEARCH_SPACES:
         raise TuneError(f"no search space for controller type {controller_type!r} (known: {', '.join(SEARCH_SPACES)})")
-    table = SEARCH_SPACES[controller_type]
+    table = SEARCH_SPACES[controller_type] + (POSTURE_SPACE if redundant else ())
     known = [p.name for p in table]
     ranges = dict(ranges or {})
     for name in [*(params or []), *ranges]:
-        if name not in known:
-            raise TuneError(f"unknown search parameter {name!r} for {controller_type} (known: {', '.join(known)})")
+        if name in known:
+            continue
+        if name in {p.name for p in POSTURE_SPACE}:
+            raise TuneError(f"search parameter {name!r}: the posture gains act on a redundant arm (n > 6) only")
+        raise TuneError(f"unknown search parameter {name!r} for {controller_type} (known: {', '.join(known)})")
     if params is not None:
         if len(set(params)) != len(params):
             twice = sorted({n for n in params if list(params).count(n) > 1})
             raise TuneError(f"search parameter given twice: {', '.join(twice)}")
         if not params:
             raise TuneError("the search space is empty: name at least one parameter")
+        unsearched = sorted(set(ranges) - set(params))
+        if unsearched:
+            raise TuneError(
+                f"--range {unsearched[0]}: not searched (--params {' '.join(params)}); it would have no effect"
+            )
         table = tuple(p for p in table if p.name in params)
     out = []
     for p in table:
@@ -231,6 +274,11 @@ def _keys(space: Sequence[SearchParam]) -> dict[str, list[SearchParam]]:
 
 def _value(base, params: list[SearchParam], values: dict[str, float]):
     """One robot's value of a config key from the base value and the searched parameters."""
+    if any(p.scale for p in params):
+        if len(params) > 1:
+            raise TuneError(f"{params[0].key}: a scale factor must be the only search parameter of its key")
+        factor = float(values[params[0].name])
+        return [float(v) * factor for v in base] if isinstance(base, list) else float(base) * factor
     if all(p.part == "all" for p in params):
         return float(values[params[-1].name])
     vec = [float(v) for v in (base if isinstance(base, list) else [base] * 6)]
@@ -287,6 +335,7 @@ class RobotResult:
     max_torque_step: float = 0.0  # [N m]
     torque_step_ratio: float = 0.0  # max over joints of |Δτ_j| / τ_max,j
     message: str = ""
+    status: str = "ok"  # the run's verdict for this robot, as train/eval give it: "ok", "saturated" or "diverged"
 
 
 @dataclass(frozen=True)
@@ -320,11 +369,14 @@ def evaluate_batch(cfg: ExperimentConfig, progress: Callable[[str, int, int], No
 
     A robot that crosses the divergence bound (or whose step fails) in any pass is marked
     diverged; the others go on. ``progress(phase, steps_done, steps_total)`` during the runs.
+    A robot whose run is "saturated" in any pass (:mod:`torch_nnosc.workflow.experiment`'s rule, per
+    robot) gets ``status = "saturated"`` and goes on too: the objective scores saturation itself.
     """
     exp = Experiment(cfg)
     B = exp.controller.batch_size
     failed = [""] * B
-    passes = 0 if cfg.controller.type == "lagrangian" else cfg.warmup.passes  # nothing to learn: measure at once
+    saturated = [""] * B
+    passes = _passes(cfg)
     metrics = None
     for i in range(passes + 1):
         phase = f"warm-up pass {i + 1}/{passes}" if i < passes else "the measured run"
@@ -333,13 +385,15 @@ def evaluate_batch(cfg: ExperimentConfig, progress: Callable[[str, int, int], No
         for b, diverged in enumerate(metrics.per_robot_diverged or [True] * B):
             if diverged and not failed[b]:
                 failed[b] = f"diverged in {phase}: {metrics.message}"
+            elif not saturated[b] and _robot_saturated(metrics, b, B):
+                saturated[b] = f"saturated in {phase}: {metrics.message}"
         if all(failed):
             break
     assert metrics is not None  # the loop ran at least once (the measured run)
     out = []
     for b in range(B):
         if failed[b]:
-            out.append(RobotResult(True, message=failed[b]))
+            out.append(RobotResult(True, message=failed[b], status="diverged"))
             continue
         out.append(
             RobotResult(
@@ -348,9 +402,29 @@ def evaluate_batch(cfg: ExperimentConfig, progress: Callable[[str, int, int], No
                 saturation_fraction=float(metrics.per_robot_saturation_fraction[b]),
                 max_torque_step=float(metrics.per_robot_max_torque_step[b]),
                 torque_step_ratio=float(metrics.per_robot_torque_step_ratio[b]),
+                message=saturated[b],
+                status="saturated" if saturated[b] else "ok",
             )
         )
     return out
+
+
+def _passes(cfg: ExperimentConfig) -> int:
+    """The warm-up passes an evaluation runs: none for the Lagrangian baseline (nothing to learn)."""
+    return 0 if cfg.controller.type == "lagrangian" else cfg.warmup.passes
+
+
+def _robot_saturated(metrics, b: int, B: int) -> bool:
+    """Whether robot ``b`` of a run is what makes it "saturated": the run's status for one robot, else
+    the run's rule (share over ``saturation_limit`` for ``SATURATION_GRACE_S`` or more) on its own share."""
+    from torch_nnosc.workflow.experiment import SATURATION_GRACE_S
+
+    if metrics.status != "saturated":
+        return False
+    if B == 1:
+        return True
+    share = float(metrics.per_robot_saturation_fraction[b])
+    return share > metrics.saturation_limit and share * metrics.seconds >= SATURATION_GRACE_S - 1e-9
 
 
 # --- storage ----------------------------------------------------------------------------------
@@ -414,7 +488,12 @@ def open_storage(url: str | None, out: Path):
 class TuneSettings:
     """What a search does: ``trials`` simulated candidates (rejected ones not counted) in batches
     of ``batch``, each with ``passes`` warm-up passes of ``seconds`` (``None``: the config's) and a
-    measured run of the same length; the sampler ``seed``; the space and the objective."""
+    measured run of the same length; the sampler ``seed`` (0 to 2**32 - 1); the space and the objective.
+
+    Then the hand-over (:func:`tune`): the best completed trials, best first and at most
+    ``confirm_tries``, are re-run one at a time at the base config's own ``warmup.passes`` and
+    ``warmup.seconds`` (what ``nnosc train`` + ``nnosc eval`` of ``best.yaml`` do), or with passes and a
+    measured run of ``confirm_seconds`` each; ``confirm_seconds = 0`` hands the search's best over unchecked."""
 
     trials: int = 32
     batch: int = 8
@@ -425,6 +504,8 @@ class TuneSettings:
     ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     objective: Objective = field(default_factory=Objective)
     max_rejections: int = 50  # consecutive rejected candidates per batch slot before giving up
+    confirm_seconds: float | None = None  # None: the base config's lengths; 0: no confirmation
+    confirm_tries: int = 3  # trials re-run before none is handed over
 
 
 @dataclass
@@ -441,18 +522,122 @@ class TuneResult:
     best_params: dict
     wall_seconds: float
     files: list[Path]
+    handed_over: int | None = None  # the trial this run wrote to best.yaml (None: best.yaml not written)
+    confirmation: dict = field(default_factory=dict)  # best.json's "confirmation" (status, lengths, runs)
+
+
+#: The fingerprint's layout; a study whose fingerprint has another was made by another nnosc version.
+_FINGERPRINT_FORMAT = 2
+#: Config keys that cannot change a trial's score: names, logging and progress, the sections other
+#: commands read (identify, run on hardware, the safety layer of a real robot), and settings of speed
+#: alone (threads: each robot's simulation is independent of them; the batch size is the tuner's own).
+_SCORE_FREE = (
+    "name",
+    "logging",
+    "identify",
+    "online",
+    "safety",
+    "plant.threads",
+    "run.threads",
+    "run.batch_size",
+    "run.stability_policy",  # a candidate is checked with "raise" whatever the config says
+    "run.saturation_limit",  # only a run's status reads it; the score penalises saturation itself
+)
+
+
+def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as one dict of dotted keys (lists are values)."""
+    if not isinstance(data, dict):
+        return {prefix: data}
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def _library_version() -> str:
+    """The part of the library's version within which scores are comparable: the major version, or
+    ``major.minor`` for 0.x (whose minors may change a score)."""
+    from torch_nnosc import __version__
+
+    parts = __version__.split("+")[0].split(".")[:2]
+    return parts[0] if parts[0] != "0" or len(parts) < 2 else f"0.{parts[1]}"
+
+
+def _robot_digest(model: str) -> str:
+    """SHA-256 of the robot's model file (an embedded robot's asset, or a user's file, as checkpoints
+    record it: a moved file with the same bytes is the same robot) and of its sidecar, if any."""
+    from torch_nnosc.model.robot import robot_path
+    from torch_nnosc.model.sidecar import sidecar_path
+    from torch_nnosc.workflow.checkpoint import file_sha256
+
+    path = robot_path(model)
+    side = sidecar_path(path)  # what the file lacks is part of the arm: a changed sidecar is another robot
+    return f"sha256:{file_sha256(path)}" + (f"+sidecar:{file_sha256(side)}" if side.is_file() else "")
 
 
 def _fingerprint(cfg, space, settings: TuneSettings) -> dict:
-    """What must match for trials of one study to be comparable."""
-    return {
-        "robot": cfg.robot.model,
-        "controller": cfg.controller.type,
-        "space": [p.as_dict() for p in space],
-        "warmup": config_to_dict(cfg.warmup),
-        "trajectory": config_to_dict(cfg.trajectory),
-        "objective": dataclasses.asdict(settings.objective),
-    }
+    """What must match for trials of one study to be comparable: the library version, the space, the
+    objective and every key of the evaluation config that can change a score (``config``, dotted
+    keys), the robot as its model file's content. The searched keys are left out (the trials vary
+    them), except the axes of a six-vector gain that the space does not set and the base of a scale
+    factor (the posture gains: a trial's factor multiplies it)."""
+    config = _flatten(config_to_dict(cfg))
+    for key in list(config):
+        if any(key == k or key.startswith(f"{k}.") for k in _SCORE_FREE):
+            del config[key]
+    config["robot.model"] = _robot_digest(cfg.robot.model)
+    for key, params in _keys(space).items():
+        if any(p.scale for p in params):
+            continue  # a factor's trials vary the gain, but their values mean base x factor: the base stays
+        base = config.pop(key, None)
+        if all(p.part == "all" for p in params):
+            continue
+        kept: list = list(base) if isinstance(base, list) else [base] * 6
+        for p in params:
+            part = _PARTS[p.part]
+            kept[part] = [None] * (part.stop - part.start)
+        if any(v is not None for v in kept):
+            config[key] = kept
+    return json.loads(
+        json.dumps(
+            {
+                "format": _FINGERPRINT_FORMAT,
+                "version": _library_version(),
+                "space": [p.as_dict() for p in space],
+                "objective": dataclasses.asdict(settings.objective),
+                "config": config,
+            }
+        )
+    )
+
+
+def _fingerprint_problem(saved: Any, fingerprint: dict, limit: int = 8) -> str | None:
+    """Why a study's saved fingerprint does not match this search's (``None`` when it does)."""
+    if not isinstance(saved, dict) or saved.get("format") != _FINGERPRINT_FORMAT:
+        return "was made by another version of nnosc tune (its fingerprint has another format)"
+    if saved.get("version") != fingerprint["version"]:
+        return f"was made by nnosc {saved.get('version')} (this is {fingerprint['version']}): its scores may differ"
+    if saved == fingerprint:
+        return None
+    old, new = saved.get("config") or {}, fingerprint["config"]
+    differ = [k for k in ("space", "objective") if saved.get(k) != fingerprint[k]]
+    differ += [k for k in [*new, *(k for k in old if k not in new)] if old.get(k, ...) != new.get(k, ...)]
+
+    def shown(key: str) -> str:
+        if key in ("space", "objective"):
+            return key
+        values = (old.get(key, "unset"), new.get(key, "unset"))
+        return f"{key} ({' here, '.join(_short(v) for v in values[::-1])} in the study)"
+
+    names = ", ".join(shown(k) for k in differ[:limit])
+    more = f" and {len(differ) - limit} more" if len(differ) > limit else ""
+    return f"was created with another {names}{more}"
+
+
+def _short(value: Any, width: int = 40) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
 
 
 def _evaluation_config(cfg, settings: TuneSettings):
@@ -468,10 +653,13 @@ def _evaluation_config(cfg, settings: TuneSettings):
 
 
 def _start_values(cfg, space) -> dict[str, float]:
-    """The base config's gains as a candidate (the mean over the axes a parameter sets), clipped
-    into the search ranges."""
+    """The base config's gains as a candidate (the mean over the axes a parameter sets; a factor 1),
+    clipped into the search ranges."""
     out = {}
     for p in space:
+        if p.scale:
+            out[p.name] = min(max(1.0, p.low), p.high)
+            continue
         base = _base(cfg, p.key)
         axes = base[_PARTS[p.part]] if isinstance(base, list) else [base]
         out[p.name] = min(max(sum(axes) / len(axes), p.low), p.high)
@@ -493,21 +681,36 @@ def tune(
 
     ``cfg`` is the base config (validated, one gain set); its warm-up lengths are replaced by
     ``settings.passes`` / ``settings.seconds`` for the evaluation only (``best.yaml`` keeps them).
-    ``evaluate(batch_config, progress)`` defaults to :func:`evaluate_batch`.
+    ``evaluate(batch_config, progress)`` defaults to :func:`evaluate_batch`; it runs the hand-over's
+    confirmations too (batches of one robot).
+
+    ``best.yaml`` is written once, after the search, for the first of the best trials whose
+    confirmation is "ok" (:class:`TuneSettings`); when none is, no ``best.yaml`` is written (one from
+    an earlier run is left as it was) and ``result.handed_over`` is ``None``. ``best.json`` records
+    the confirmation runs.
     """
     optuna = _optuna()
     wall0 = time.perf_counter()
     evaluate = evaluate or evaluate_batch
-    space, ev_cfg, out = _prepare(cfg, settings, out)
+    space, ev_cfg, conf_cfg, out, prepared = _prepare(cfg, settings, out)
     store, where = open_storage(storage, out)
     study_name = study_name or cfg.name
-    study, existing = _open_study(optuna, store, where, study_name, cfg, ev_cfg, space, settings)
+    study, existing, notes = _open_study(optuna, store, where, study_name, cfg, ev_cfg, space, settings)
+    notes = [*prepared, *notes]
     if report:
         report(
             f"tuning {cfg.controller.type} on {cfg.robot.model}: {settings.trials} trials in batches of "
             f"{settings.batch}, {ev_cfg.warmup.passes} warm-up passes + 1 measured run of {ev_cfg.warmup.seconds:g} s "
             f"each; {len(space)} parameters; study {study_name!r} in {where} ({existing} trials so far) -> {out}"
         )
+        if conf_cfg is not None:
+            report(
+                f"then up to {settings.confirm_tries} of the best trials are re-run alone at {_passes(conf_cfg)} "
+                f"warm-up passes + the measured run of {conf_cfg.warmup.seconds:g} s each, and the first that is ok "
+                "is written to best.yaml"
+            )
+        for line in notes:
+            report(line)
     view = _SearchProgress(study, settings.trials, progress, report)
     counts = _Counts()
     files: list[Path] = []
@@ -517,9 +720,17 @@ def tune(
             _run_batch(study, ev_cfg, space, settings, size, evaluate, view.phase, counts)
             files = write_outputs(study, cfg, space, out)
             view.batch_done(size, f"{counts.added}/{settings.trials} trials ({counts})")
+        handed, confirmation = _hand_over(study, conf_cfg, space, settings, evaluate, view)
     finally:
         view.close()
     best = _best(study)
+    if best is not None:
+        if handed is None:  # said by the caller (nnosc tune: in its error line)
+            confirmation["best_yaml"] = _earlier_best_yaml(out / "best.yaml")
+        else:
+            confirmation["best_yaml"] = f"written: trial {handed.number}"
+        written = _write_best(study, handed, cfg, space, out, confirmation)
+        files = [*files, *(f for f in written if f not in files)]
     return TuneResult(
         study_name,
         where,
@@ -533,6 +744,106 @@ def tune(
         dict(best.params) if best else {},
         time.perf_counter() - wall0,
         files,
+        handed.number if handed is not None else None,
+        confirmation,
+    )
+
+
+def _hand_over(
+    study,
+    conf_cfg: ExperimentConfig | None,
+    space: tuple[SearchParam, ...],
+    settings: TuneSettings,
+    evaluate: Callable,
+    view: _SearchProgress,
+):
+    """The trial ``best.yaml`` is written for and best.json's ``confirmation``: the best completed
+    trials re-run one at a time at ``conf_cfg``'s lengths until one is "ok" (at most
+    ``settings.confirm_tries``; ``(None, ...)`` when none is), or the search's best unchecked when
+    ``conf_cfg`` is ``None``. One line per run through ``view``."""
+    from optuna.trial import TrialState
+
+    best = _best(study)
+    if best is None:
+        return None, {}
+    if conf_cfg is None:
+        view.say(
+            f"confirmation skipped (confirm seconds 0): best.yaml gets the search's best, trial {best.number}, "
+            "unchecked at the lengths it will run"
+        )
+        return best, {"status": "skipped", "trial": best.number, "runs": []}
+    passes, seconds = _passes(conf_cfg), conf_cfg.warmup.seconds
+    lengths = f"{passes} warm-up passes of {seconds:g} s + the measured run of {seconds:g} s"
+    done = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: (t.value, t.number))
+    confirmation: dict[str, Any] = {"status": "none confirmed", "trial": None, "passes": passes, "seconds": seconds}
+    runs: list[dict] = []
+    confirmation["runs"] = runs
+    for trial in done[: settings.confirm_tries]:
+        run = _confirm(trial, conf_cfg, space, evaluate, view)
+        runs.append(run)
+        shown = f"max |e_pos| {run['max_pos_mm']:.3f} mm" if run["max_pos_mm"] is not None else run["message"][:200]
+        view.say(
+            f"confirmation of trial {trial.number} (search score {trial.value:.3f} mm) at {lengths}: "
+            f"{run['status']}, {shown} ({run['wall_s']:.1f} s wall)"
+        )
+        if run["status"] == "ok":
+            confirmation.update(status="confirmed", trial=trial.number)
+            return trial, confirmation
+    return None, confirmation
+
+
+def _confirm(trial, conf_cfg: ExperimentConfig, space: tuple[SearchParam, ...], evaluate: Callable, view) -> dict:
+    """One trial's gains run alone at ``conf_cfg``'s lengths: best.json's record of it."""
+    record: dict[str, Any] = {
+        "trial": trial.number,
+        "status": "ok",
+        "max_pos_mm": None,
+        "passes": _passes(conf_cfg),
+        "seconds": conf_cfg.warmup.seconds,
+        "wall_s": 0.0,
+        "message": "",
+    }
+    try:
+        cand = with_gains(conf_cfg, space, {p.name: trial.params[p.name] for p in space})
+        cand.validate(f"confirmation of trial {trial.number}")
+    except ConfigError as exc:  # e.g. a check of the longer run's lengths the search never met
+        record.update(status="refused", message=str(exc)[:500])
+        return record
+    t0 = time.perf_counter()
+    results = evaluate(cand, lambda text, done, total: view.phase(f"confirming #{trial.number}: {text}", done, total))
+    record["wall_s"] = round(time.perf_counter() - t0, 2)
+    if len(results) != 1:
+        raise TuneError(f"the confirmation's evaluation returned {len(results)} results for one robot")
+    (r,) = results
+    record["message"] = r.message[:500]
+    if r.diverged:
+        record["status"] = "diverged"
+    elif not math.isfinite(r.max_pos_mm):
+        record.update(status="no result", message=r.message[:500] or "the measured run gave no error")
+    else:
+        record.update(status=r.status, max_pos_mm=float(r.max_pos_mm))
+    return record
+
+
+_HEADER = re.compile(r"^# Tuned by nnosc tune: study (?P<study>.+?), (?:best of \d+ trials: )?trial (?P<trial>\d+)")
+
+
+def _earlier_best_yaml(path: Path) -> str:
+    """What a ``best.yaml`` this run leaves as it was holds (``"not written"`` when there is none)."""
+    try:
+        with path.open(encoding="utf-8", errors="replace") as fh:
+            head = [fh.readline() for _ in range(12)]
+    except FileNotFoundError:
+        return "not written"
+    except OSError as exc:
+        return f"not written; the file there is left as it was ({_first_line(exc)})"
+    match = _HEADER.match(head[0])
+    if match is None:
+        return "not written; the file there is not nnosc tune's and is left as it was"
+    confirmed = "confirmed then" if any(line.startswith("# Confirmed:") for line in head) else "not confirmed"
+    return (
+        f"not written; the file there is from earlier (trial {match['trial']} of study {match['study']}, "
+        f"{confirmed}) and is left as it was"
     )
 
 
@@ -551,19 +862,80 @@ class _Counts:
 
 def _prepare(
     cfg: ExperimentConfig, settings: TuneSettings, out: str | Path
-) -> tuple[tuple[SearchParam, ...], ExperimentConfig, Path]:
+) -> tuple[tuple[SearchParam, ...], ExperimentConfig, ExperimentConfig | None, Path, list[str]]:
     """Everything checked before the study is opened: the settings, the search space against the base
-    config, the evaluation config and the output files; ``(space, evaluation config, out)``."""
+    config, the evaluation and confirmation configs and the output files; ``(space, evaluation config,
+    confirmation config or None, out, lines to report)``."""
+    from torch_nnosc.model.robot import load_robot
+
     if settings.trials < 1 or settings.batch < 1:
         raise TuneError(f"--trials and --batch must be >= 1, got {settings.trials} and {settings.batch}")
-    space = search_space(cfg.controller.type, settings.params, settings.ranges)
+    check_seed(settings.seed)
+    robot = load_robot(cfg.robot.model, cfg.robot.ee_site)
+    space = search_space(cfg.controller.type, settings.params, settings.ranges, redundant=robot.is_redundant)
     for p in space:
         _base(cfg, p.key)
     ev_cfg = _evaluation_config(cfg, settings)
+    notes = []
+    posture = [p for p in space if p.scale]
+    problem = _posture_problem(ev_cfg, posture, robot.n_dof) if posture else None
+    if problem:
+        named = sorted({p.name for p in posture} & {*(settings.params or ()), *settings.ranges})
+        if named:
+            raise TuneError(f"{', '.join(named)}: {problem}")
+        space = tuple(p for p in space if not p.scale)
+        notes.append(f"the posture gains are not searched: {problem}")
+    conf_cfg = _confirmation_config(cfg, settings)  # a length the config refuses fails here, not after the search
     out_dir = ensure_dir(Path(out))
     for name in OUTPUT_FILES:
         ensure_file_target(out_dir / name)
-    return space, ev_cfg, out_dir
+    return space, ev_cfg, conf_cfg, out_dir, notes
+
+
+def _posture_problem(ev_cfg: ExperimentConfig, posture: Sequence[SearchParam], n_dof: int) -> str | None:
+    """Why a batch config cannot give each robot its own per-joint posture gains, or ``None``: the
+    config's per-robot ``controller.null_space`` gains are read back as the controller reads them,
+    for 2 robots and for ``n_dof`` robots (where one value per robot could pass for one per joint)."""
+    from torch_nnosc._checks import gain_tensor
+
+    for B in sorted({2, n_dof}):
+        rows = [{p.name: float(b + 1) for p in posture} for b in range(B)]
+        try:
+            got = with_gains(ev_cfg, posture, rows).null_space_gains(n_dof)
+            for p in posture:
+                leaf = p.key.rsplit(".", 1)[1]
+                base = [float(v) for v in np.broadcast_to(np.asarray(_base(ev_cfg, p.key), dtype=float), (n_dof,))]
+                want = torch.tensor([[v * (b + 1) for v in base] for b in range(B)], dtype=torch.float64)
+                value = gain_tensor(getattr(got, leaf), p.key, B, n_dof, allow_zero=True)
+                if value.shape != want.shape or not torch.allclose(value, want):
+                    raise ConfigError(f"{p.key}: robot b gets {value[1].tolist()}, not its own {want[1].tolist()}")
+        except ConfigError as exc:
+            return (
+                f"this build cannot give each robot of a batch its own per-joint controller.null_space gains "
+                f"({_first_line(exc)}); leave them out of --params"
+            )
+    return None
+
+
+def _confirmation_config(cfg: ExperimentConfig, settings: TuneSettings) -> ExperimentConfig | None:
+    """The base config at the hand-over's lengths (one robot, no TensorBoard), or ``None`` when
+    ``settings.confirm_seconds`` is 0."""
+    seconds, tries = settings.confirm_seconds, settings.confirm_tries
+    if seconds is not None and (
+        isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds) or seconds < 0
+    ):
+        raise TuneError(f"--confirm-seconds must be a finite number >= 0, got {seconds!r}")
+    if isinstance(tries, bool) or not isinstance(tries, int) or tries < 1:
+        raise TuneError(f"confirm_tries must be an integer >= 1, got {tries!r}")
+    if seconds == 0:
+        return None
+    conf = copy.deepcopy(cfg)
+    if seconds is not None:
+        conf.warmup.seconds = float(seconds)
+    conf.logging.tensorboard = False
+    conf.logging.model_stride = 0
+    conf.run.batch_size = 1
+    return conf.validate("tune confirmation config")
 
 
 def _open_study(
@@ -576,32 +948,148 @@ def _open_study(
     space: tuple[SearchParam, ...],
     settings: TuneSettings,
 ):
-    """Create or load the study, check that its trials are comparable with this search's, and set its
-    sampler (a new study starts with the base config's gains); ``(study, trials it held)``."""
+    """Create or load the study, check that it is nnosc tune's and that its trials are comparable with
+    this search's (both before anything is written to it), recover the trials a killed or interrupted
+    run lost (:func:`_recover`) and set its sampler (a new study starts with the base config's gains);
+    ``(study, trials it held, lines to report)``."""
     try:
         study = optuna.create_study(storage=store, study_name=study_name, direction="minimize", load_if_exists=True)
     except Exception as exc:
         raise TuneError(f"study {study_name!r} in {where}: {_first_line(exc)}") from None
     if study.directions != [optuna.study.StudyDirection.MINIMIZE]:
         raise TuneError(f"study {study_name!r} in {where} is not a minimisation of one value, as nnosc tune's is")
-    fingerprint = json.loads(json.dumps(_fingerprint(ev_cfg, space, settings)))
-    saved = study.user_attrs.get("nnosc_tune")
-    if saved is None:
+    fingerprint = _fingerprint(ev_cfg, space, settings)
+    # trials before attributes: a study another nnosc tune has just created gets its fingerprint before
+    # its first trial, so seen in this order it never looks foreign
+    had_trials = bool(study.get_trials(deepcopy=False))
+    attrs = study.user_attrs
+    if "nnosc_tune" not in attrs:
+        if had_trials or attrs:
+            raise TuneError(
+                f"study {study_name!r} in {where} was not made by nnosc tune (it has "
+                f"{'trials' if had_trials else 'attributes'} but no nnosc_tune fingerprint): use --study NAME "
+                "or another --storage"
+            )
         study.set_user_attr("nnosc_tune", fingerprint)
         study.set_user_attr("base_config", json.loads(json.dumps(config_to_dict(cfg))))
-    elif saved != fingerprint:
-        differ = sorted(k for k in fingerprint if saved.get(k) != fingerprint.get(k))
+        attrs = study.user_attrs  # read back: another process may have set its own at the same time
+    problem = _fingerprint_problem(attrs.get("nnosc_tune"), fingerprint)
+    if problem:
         raise TuneError(
-            f"study {study_name!r} in {where} was created with another {', '.join(differ)}: trials of one study "
-            "must be comparable (use --study NAME or another --storage for a new search)"
+            f"study {study_name!r} in {where} {problem}: trials of one study must be comparable "
+            "(use --study NAME or another --storage for a new search)"
         )
     existing = len(study.trials)
+    notes = _recover(study)
     study.sampler = optuna.samplers.TPESampler(
-        seed=settings.seed + 1_000_003 * existing, multivariate=True, constant_liar=True
+        seed=_sampler_seed(settings.seed, existing), multivariate=True, constant_liar=True
     )
     if existing == 0:
         study.enqueue_trial(_start_values(cfg, space), user_attrs={"start": True}, skip_if_exists=True)
-    return study, existing
+    return study, existing, notes
+
+
+_SEED_MAX = 2**32 - 1  # numpy's, which Optuna's samplers seed
+
+
+def check_seed(seed: Any) -> int:
+    """``seed`` if it is an integer in ``[0, 2**32 - 1]``, else a :class:`TuneError`."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _SEED_MAX:
+        raise TuneError(f"--seed must be an integer from 0 to {_SEED_MAX}, got {seed!r}")
+    return seed
+
+
+def _sampler_seed(seed: int, existing: int) -> int:
+    """The sampler's seed for a run that finds ``existing`` trials: another one for each resumed run
+    (a resumed run must not repeat the first run's proposals), wrapped into the seed range."""
+    return (seed + 1_000_003 * existing) % (_SEED_MAX + 1)
+
+
+# --- trials a killed process left running -----------------------------------------------------
+def _owner() -> dict:
+    """Who runs a trial: this process's pid, the host name and the pid namespace (two containers with
+    one host name have their own pids)."""
+    try:
+        namespace = os.readlink("/proc/self/ns/pid")
+    except OSError:  # not Linux
+        namespace = ""
+    return {"host": socket.gethostname(), "ns": namespace, "pid": os.getpid()}
+
+
+def _owner_alive(owner: Any) -> bool | None:
+    """Whether the process that owns a trial still runs: ``None`` when this process cannot tell (no
+    owner recorded, another host or pid namespace, or a platform without ``kill(pid, 0)``)."""
+    here = _owner()
+    if not isinstance(owner, dict) or not isinstance(owner.get("pid"), int) or os.name == "nt":
+        return None
+    if (owner.get("host"), owner.get("ns")) != (here["host"], here["ns"]):
+        return None
+    if owner["pid"] == here["pid"]:
+        return True
+    try:
+        os.kill(owner["pid"], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    except OSError:
+        return None
+    return True
+
+
+def _requeue(study, trial) -> None:
+    """Enqueue ``trial``'s gains again (a start trial stays the start trial)."""
+    user_attrs: dict[str, Any] = {"requeued_from": trial.number}
+    if trial.user_attrs.get("start"):
+        user_attrs["start"] = True
+    study.enqueue_trial(dict(trial.params), user_attrs=user_attrs)
+
+
+def _recover(study) -> list[str]:
+    """Fail and re-queue the trials a killed process left RUNNING on this host (their owner is not
+    alive), leave the others alone (they may be another live process's), and re-queue the start
+    trial when an interruption lost it; returns what to report, one line each."""
+    from optuna.exceptions import UpdateFinishedTrialError
+    from optuna.trial import Trial, TrialState
+
+    notes: list[str] = []
+    trials = study.get_trials(deepcopy=False)
+    requeued, unknown = [], []
+    for t in trials:
+        if t.state != TrialState.RUNNING:
+            continue
+        owner = t.user_attrs.get("owner")
+        if _owner_alive(owner) is not False:  # perhaps a live process's: never taken from it
+            unknown.append(t.number)
+            continue
+        try:  # told failed here only while still RUNNING: of two resuming processes, one re-queues it
+            Trial(study, t._trial_id).set_user_attr(
+                "failure", f"abandoned: process {owner['pid']} on {owner['host']} ended without finishing it"
+            )
+            study.tell(t.number, state=TrialState.FAIL)
+        except (UpdateFinishedTrialError, ValueError):  # another resuming process has just finished it
+            continue
+        if t.params:  # asked, but not one gain suggested yet: nothing to evaluate again
+            _requeue(study, t)
+            requeued.append(t.number)
+    if requeued:
+        notes.append(f"re-queued {len(requeued)} trials left running by a process that ended: {_numbers(requeued)}")
+    if unknown:
+        notes.append(
+            f"{len(unknown)} trials are running in another process, on another host or without an owner; left "
+            f"alone: {_numbers(unknown)}"
+        )
+    starts = [t for t in study.get_trials(deepcopy=False) if t.user_attrs.get("start")]
+    lost = all(t.state == TrialState.FAIL and t.user_attrs.get("failure") == "interrupted" for t in starts)
+    if starts and lost and starts[-1].params:
+        _requeue(study, starts[-1])  # an interruption is no verdict on the base config's gains
+        notes.append(f"re-queued the start trial (the base config's gains), interrupted in trial {starts[-1].number}")
+    return notes
+
+
+def _numbers(numbers: list[int], limit: int = 8) -> str:
+    more = f" and {len(numbers) - limit} more" if len(numbers) > limit else ""
+    return ", ".join(f"#{n}" for n in numbers[:limit]) + more
 
 
 def _run_batch(
@@ -658,6 +1146,7 @@ def _ask_candidates(
     misses = 0
     while len(pending) < size:
         trial = study.ask()
+        trial.set_user_attr("owner", _owner())  # so that a resumed run can tell a killed owner from a live one
         values = {p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in space}
         problem = candidate_problem(ev_cfg, space, values)
         if problem is None:
@@ -781,49 +1270,84 @@ def best_config(cfg: ExperimentConfig, space: Sequence[SearchParam], params: dic
 
 
 def write_outputs(study, cfg, space: Sequence[SearchParam], out: Path) -> list[Path]:
-    """``trials.csv``, ``history.png`` and ``importances.png`` (with at least two completed trials)
-    and, once a trial has completed, ``best.yaml`` / ``best.json``; each written atomically."""
+    """What the search writes after every batch: ``trials.csv``, ``history.png`` and
+    ``importances.png`` (with at least two completed trials) and, once a trial has completed,
+    ``best.json`` (the search's best, its confirmation pending); each written atomically.
+    ``best.yaml`` is the hand-over's alone (:func:`tune`)."""
     files = [_write_csv(study, out / "trials.csv")]
-    best = _best(study)
-    if best is not None:
-        files += _write_best(study, best, cfg, space, out)
+    if _best(study) is not None:
+        files += _write_best(study, None, cfg, space, out, {"status": "pending", "trial": None, "runs": []})
     files += _write_plots(study, out)
     return files
 
 
-def _write_best(study, best, cfg, space, out: Path) -> list[Path]:
-    good = best_config(cfg, space, {p.name: best.params[p.name] for p in space})
-    fp = study.user_attrs.get("nnosc_tune", {})
-    warm = fp.get("warmup", {})
-    confirm = (
-        f"--set warmup.passes={warm.get('passes')} --set warmup.seconds={warm.get('seconds')}" if warm else ""
-    ).strip()
-    header = [
-        f"# Tuned by nnosc tune: study {study.study_name!r}, best of {len(study.trials)} trials: trial {best.number},",
-        f"# score {best.value:.4f} mm (max |e_pos| {best.user_attrs.get('max_pos_mm', math.nan):.4f} mm on its "
-        "measured run, plus penalties).",
-        "# Searched: " + ", ".join(f"{p.name} = {best.params[p.name]:.6g}" for p in space),
-        f"# The search measured each candidate after {warm.get('passes')} warm-up passes of {warm.get('seconds')} s;",
-        f"# this file keeps the base config's warm-up ({cfg.warmup.passes} x {cfg.warmup.seconds:g} s). To reproduce",
-        "# the trial:",
-        "#   nnosc train --config best.yaml --out DIR "
-        + confirm
-        + " && nnosc eval --checkpoint DIR/last.pt "
-        + confirm,
-    ]
-    text = "\n".join(header) + "\n" + yaml.dump(config_to_dict(good), Dumper=_Dumper, sort_keys=False)
-    yaml_path = atomic_write_text(out / "best.yaml", text)
+def _write_best(study, handed, cfg, space, out: Path, confirmation: dict) -> list[Path]:
+    """``best.json`` (the trial handed over, else the search's best, with ``confirmation``) and, for a
+    trial ``handed`` over, ``best.yaml`` with the confirmation in its header."""
+    search_best = _best(study)
+    shown = handed if handed is not None else search_best
+    evaluated = study.user_attrs.get("nnosc_tune", {}).get("config", {})
+    warm = {k: evaluated[f"warmup.{k}"] for k in ("passes", "seconds") if f"warmup.{k}" in evaluated}
+    files = []
+    if handed is not None:
+        text = _best_yaml_header(study, handed, cfg, space, warm, confirmation)
+        good = best_config(cfg, space, {p.name: handed.params[p.name] for p in space})
+        text += yaml.dump(config_to_dict(good), Dumper=_Dumper, sort_keys=False)
+        files.append(atomic_write_text(out / "best.yaml", text))
     summary = {
         "study": study.study_name,
-        "trial": best.number,
-        "score_mm": best.value,
-        "params": dict(best.params),
-        "measured": {k: v for k, v in best.user_attrs.items() if k != "start"},
+        "trial": shown.number,
+        "score_mm": shown.value,
+        "params": dict(shown.params),
+        "measured": {k: v for k, v in shown.user_attrs.items() if k not in ("start", "owner", "requeued_from")},
         "evaluation": {"warmup": warm},
+        "search_best": search_best.number,
+        "handed_over": handed.number if handed is not None else None,
+        "confirmation": confirmation,
         "trials": len(study.trials),
         "states": {s: sum(t.state.name == s for t in study.trials) for s in ("COMPLETE", "FAIL", "PRUNED", "RUNNING")},
     }
-    return [yaml_path, atomic_write_json(out / "best.json", summary)]
+    return [*files, atomic_write_json(out / "best.json", summary)]
+
+
+def _best_yaml_header(study, handed, cfg, space, warm: dict, confirmation: dict) -> str:
+    """best.yaml's comment: the trial, its search score, the confirmation and how to reproduce both."""
+    search = (
+        f"--set warmup.passes={warm.get('passes')} --set warmup.seconds={warm.get('seconds')}" if warm else ""
+    ).strip()
+    lines = [
+        f"# Tuned by nnosc tune: study {study.study_name!r}, trial {handed.number} of {len(study.trials)} trials,",
+        f"# score {handed.value:.4f} mm (max |e_pos| {handed.user_attrs.get('max_pos_mm', math.nan):.4f} mm on its "
+        "measured run, plus penalties).",
+        "# Searched: " + ", ".join(f"{p.name} = {handed.params[p.name]:.6g}" for p in space),
+    ]
+    runs = confirmation.get("runs", [])
+    if confirmation.get("status") == "confirmed":
+        run = runs[-1]
+        own = run["seconds"] == cfg.warmup.seconds
+        whose = " (the lengths of this file)" if own else ""
+        lines.append(
+            f"# Confirmed: re-run alone at {run['passes']} warm-up passes of {run['seconds']:g} s + the measured "
+            f"run of {run['seconds']:g} s{whose}:\n#   ok, max |e_pos| {run['max_pos_mm']:.4f} mm."
+        )
+        before = [f"trial {r['trial']} {r['status']}" for r in runs[:-1]]
+        if before:
+            lines.append("#   Not handed over before it (best first): " + ", ".join(before) + ".")
+        lines.append(
+            "#   nnosc train --config best.yaml --out DIR"
+            + ("" if own else f" --set warmup.seconds={run['seconds']:g}")
+            + " && nnosc eval --checkpoint DIR/last.pt"
+            + ("" if own else f" --set warmup.seconds={run['seconds']:g}")
+        )
+    else:
+        lines.append("# Not confirmed: its re-run at the lengths this file runs was skipped (--confirm-seconds 0).")
+    lines += [
+        f"# The search measured each candidate after {warm.get('passes')} warm-up passes of {warm.get('seconds')} s;",
+        f"# this file keeps the base config's warm-up ({cfg.warmup.passes} x {cfg.warmup.seconds:g} s). To reproduce",
+        "# the trial:",
+        f"#   nnosc train --config best.yaml --out DIR {search} && nnosc eval --checkpoint DIR/last.pt {search}",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def _write_csv(study, path: Path) -> Path:
