@@ -785,6 +785,9 @@ def _other_api_rows():
     from torch_nnosc.control.trajectory import Circle
     from torch_nnosc.model.dynamics import RigidBodyDynamics
     from torch_nnosc.model.kinematics import Kinematics
+    from torch_nnosc.model.kinematics import orientation_error as tn_orientation_error
+    from torch_nnosc.model.kinematics import pose_error as tn_pose_error
+    from torch_nnosc.model.kinematics import rotation_angle as tn_rotation_angle
     from torch_nnosc.model.robot import load_robot
     from torch_nnosc.model.targets import TaskTarget
     from torch_nnosc.workflow.checkpoint import load_checkpoint, load_controller, save_checkpoint
@@ -826,6 +829,21 @@ def _other_api_rows():
         ),
         "hold-target-not-numbers": (lambda: TaskTarget.hold([0, 0, 0], "R"), errors.ShapeError, "must be numbers"),
         "kinematics-not-a-robot": (lambda: Kinematics(3), errors.ModelFileError, "embedded robot's name"),
+        "rotation-angle-of-mixed-dtypes": (
+            lambda: tn_rotation_angle(torch.eye(3, dtype=f64), torch.eye(3)),
+            errors.ShapeError,
+            "must share one dtype and device",
+        ),
+        "pose-error-of-a-four-vector": (
+            lambda: tn_pose_error(torch.zeros(3, dtype=f64), torch.eye(3, dtype=f64), torch.zeros(1, 4), torch.eye(3)),
+            errors.ShapeError,
+            "p_b must be a floating (..., 3) position",
+        ),
+        "orientation-error-of-a-non-rotation": (
+            lambda: tn_orientation_error(torch.eye(3, dtype=f64), torch.ones(1, 3, 3, dtype=f64)),
+            errors.ShapeError,
+            "R_b is not a rotation matrix",
+        ),
         "kinematics-float16": (lambda: Kinematics("puma560", dtype=torch.float16), errors.ConfigError, "float16"),
         "network-float16": (
             lambda: ThreeLayerNetwork(3, 10, (6,), dtype=torch.float16),

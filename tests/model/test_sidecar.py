@@ -155,5 +155,14 @@ def test_a_physics_step_that_does_not_divide_the_period_is_chosen_and_said(tmp_p
         finally:
             package.propagate = propagate
     assert plant.model.opt.timestep == pytest.approx(0.0005) and plant.substeps == 2
-    lines = [r.getMessage() for r in caplog.records if "does not divide the control period" in r.getMessage()]
+    # one message (caplog may see a record twice: at the logger and, propagated, at the root)
+    lines = sorted({r.getMessage() for r in caplog.records if "does not divide the control period" in r.getMessage()})
     assert len(lines) == 1 and "0.0007 s" in lines[0] and "0.0005 s" in lines[0], lines
+    said = len(caplog.records)
+    with caplog.at_level(logging.INFO, logger="torch_nnosc.sim.plant"):
+        package.propagate = True
+        try:
+            Plant(1, model, control_period=1e-3)  # said once per process: a tuner builds a plant per batch
+        finally:
+            package.propagate = propagate
+    assert not [r for r in caplog.records[said:] if "does not divide" in r.getMessage()]

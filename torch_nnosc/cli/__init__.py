@@ -101,9 +101,9 @@ def _hparams(cfg, phase: str) -> dict:
     }
 
 
-def _compile_note(cfg, args) -> None:
+def _compile_note(cfg, args, steps: str = "its control step") -> None:
     """The command's first lines, once its inputs are checked: how the control step will run
-    (compiled, or eagerly and why) and the ``--set`` keys it does not read."""
+    (compiled, or eagerly and why; ``steps``: what it compiles) and the ``--set`` keys it does not read."""
     from torch_nnosc.compiled.kernel import availability
 
     say_ignored_sets(args)
@@ -114,8 +114,9 @@ def _compile_note(cfg, args) -> None:
         log.warning("the control step runs eagerly (about 70x slower): %s", why)
     else:
         log.info(
-            "the control step is compiled ahead of time on first use (one-off, 20-60 s, then cached; "
-            "--set controller.compile=false to skip)"
+            "%s: compiled ahead of time where this machine has no copy for this arm yet (20-60 s each, once; "
+            "then cached; --set controller.compile=false to skip)",
+            steps,
         )
 
 
@@ -420,8 +421,8 @@ def cmd_eval(args) -> int:
     _claim_eval_outputs(args, ckpt_path, out, json_path)
     controller, live, ckpt, cfg = _eval_controllers(args, ckpt_path)
     ensure_dir(out)
-    _compile_note(cfg, args)  # the first line: compiled, or eagerly and why
     beside = live is not None
+    _compile_note(cfg, args, "2 control steps (frozen, then adaptive)" if beside else "its control step")
     exp = Experiment(cfg, controller)
     exp_live = Experiment(cfg, live) if live is not None else None
     _friction_note(exp.plant.robot, cfg.plant.friction)
@@ -652,7 +653,8 @@ def cmd_compare(args) -> int:
         cfg = files.get(name) or load_config(name, overrides, robot=args.robot)
         cfg.logging.tensorboard = False
         configs[name] = cfg
-    _compile_note(configs[names[0]], args)  # the first line: compiled, or eagerly and why
+    steps = f"{len(names)} control steps, one per controller" if len(names) > 1 else "its control step"
+    _compile_note(configs[names[0]], args, steps)  # the first line: compiled, or eagerly and why
     bar = _Bar(not args.quiet, configs[names[0]].plant.control_period)
     wall0 = time.perf_counter()
 
@@ -706,7 +708,7 @@ def cmd_tune(args) -> int:
     )
     out = Path(args.out) if args.out else Path("runs") / f"tune_{cfg.name}"
     _claim_tune_outputs(args, cfg, out)
-    _compile_note(cfg, args)
+    _compile_note(cfg, args, "2 control steps (a batch of candidates, then one robot to confirm the best)")
     from torch_nnosc.workflow import experiment  # noqa: F401 - the imports done, a Ctrl-C from here on is handled by tune()
     from torch_nnosc.workflow.tune import _optuna
 

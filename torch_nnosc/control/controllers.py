@@ -96,7 +96,7 @@ from torch_nnosc.errors import (
     StabilityError,
 )
 from torch_nnosc.model.dynamics import RigidBodyDynamics
-from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error
+from torch_nnosc.model.kinematics import Kinematics, jacobian_dot_from_jacobian, pose_error_tensor
 from torch_nnosc.model.linalg import jacobian_inverse_tensor, spd_inverse
 from torch_nnosc.model.robot import RobotDescription, load_robot
 from torch_nnosc.model.targets import TaskTarget
@@ -203,9 +203,9 @@ def _observer_step(kin: Kinematics, c: _Static, q, pd, Rd, vd, ad, state: dict, 
     p, R = kin.pose_from_transforms(T[:, :B])
     p_hat, R_hat = kin.pose_from_transforms(T[:, B:])
     J = kin.jacobian_from_transforms(T[:, :B])
-    x_tilde = pose_error(p, R, p_hat, R_hat)  # (113)-(117): x − x̂
+    x_tilde = pose_error_tensor(p, R, p_hat, R_hat)  # (113)-(117): x − x̂
     xhat_dot = observer_velocity_eq31(z, x_tilde, lD, L2, xM)  # (31)
-    e_hat = pose_error(pd, Rd, p_hat, R_hat)  # xd − x̂
+    e_hat = pose_error_tensor(pd, Rd, p_hat, R_hat)  # xd − x̂
     xr_dot = vd + L1 * e_hat  # (18)
     x0_dot = xhat_dot - L2 * x_tilde  # (19)
     xr_ddot = ad + L1 * (vd - xhat_dot)  # (21)
@@ -248,7 +248,7 @@ def _filtered_step(kin: Kinematics, c: _Static, q, pd, Rd, vd, ad, state: dict, 
     p, R = kin.pose_from_transforms(T)
     J = kin.jacobian_from_transforms(T)
     xhat_dot = (J @ qd.unsqueeze(-1)).squeeze(-1)  # x̂̇ = J q̂̇
-    e = pose_error(pd, Rd, p, R)
+    e = pose_error_tensor(pd, Rd, p, R)
     xr_dot = vd + L * e  # (119)
     xr_ddot = ad + L * (vd - xhat_dot)  # (121)
     r = xr_dot - xhat_dot  # (122)
@@ -282,7 +282,7 @@ def _lagrangian_step(kin: Kinematics, dyn: RigidBodyDynamics, c: _Static, q, pd,
     p, R = kin.pose_from_transforms(T)
     J = kin.jacobian_from_transforms(T)
     xd = (J @ qd.unsqueeze(-1)).squeeze(-1)
-    e = pose_error(pd, Rd, p, R)
+    e = pose_error_tensor(pd, Rd, p, R)
     a_star = ad + params["Kv"] * (vd - xd) + params["Kp"] * e
     Jdot_qd = (jacobian_dot_from_jacobian(J, qd) @ qd.unsqueeze(-1)).squeeze(-1)
     J_inv, sigma = jacobian_inverse_tensor(J, 0.0)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import torch
 
 from torch_nnosc._checks import TensorLike
-from torch_nnosc.model.kinematics import Kinematics, pose_error
+from torch_nnosc.model.kinematics import Kinematics, pose_error_tensor
 from torch_nnosc.model.linalg import jacobian_inverse_tensor
 from torch_nnosc.model.targets import TaskTarget
 
@@ -52,7 +52,7 @@ def newton_ik(
         err = torch.full((1, 6), float("inf"), dtype=dt_)
         for _ in range(iterations):
             p, R, J = kinematics.fk_jacobian_tensor(q)
-            err = pose_error(pd, Rd, p, R)
+            err = pose_error_tensor(pd, Rd, p, R)
             if float(err.abs().max()) < tolerance:
                 break
             J_inv, sigma = jacobian_inverse_tensor(J, damping if J.shape[-1] > 6 else 0.0)

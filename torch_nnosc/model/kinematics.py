@@ -24,7 +24,8 @@ import pytorch_kinematics.transforms as tf
 import torch
 from torch import nn
 
-from torch_nnosc._checks import TensorLike, as_batch, check_device, check_dtype
+from torch_nnosc._checks import TensorLike, as_batch, check_device, check_dtype, check_rotation
+from torch_nnosc.errors import ShapeError
 from torch_nnosc.model.robot import RobotDescription, load_robot
 from torch_nnosc.model.targets import Pose
 
@@ -34,6 +35,9 @@ __all__ = [
     "orientation_error",
     "pose_error",
     "rotation_angle",
+    "orientation_error_tensor",
+    "pose_error_tensor",
+    "rotation_angle_tensor",
     "jacobian_dot_from_jacobian",
     "build_chain",
 ]
@@ -74,8 +78,9 @@ def build_chain(
     return chain.to(dtype=dtype, device=device)
 
 
-def orientation_error(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
-    """Orientation part of "a − b", eq. (115): ``δϕ = −½ Σᵢ s_i(a) × s_i(b)``.
+def orientation_error_tensor(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
+    """Orientation part of "a − b", eq. (115): ``δϕ = −½ Σᵢ s_i(a) × s_i(b)``; the step's kernel
+    (no checks: :func:`orientation_error` is the checked call).
 
     Args:
         R_a, R_b: ``(..., 3, 3)`` rotations with columns ``s1, s2, s3``. For the observer's
@@ -87,21 +92,62 @@ def orientation_error(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     return -0.5 * torch.linalg.cross(R_a, R_b, dim=-2).sum(dim=-1)
 
 
-def pose_error(p_a: torch.Tensor, R_a: torch.Tensor, p_b: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
-    """Task-space pose difference "a − b", eqs. (114)-(117): ``[p_a − p_b; δϕ(R_a, R_b)]``, ``(..., 6)``."""
-    return torch.cat([p_a - p_b, orientation_error(R_a, R_b)], dim=-1)
+def pose_error_tensor(p_a: torch.Tensor, R_a: torch.Tensor, p_b: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
+    """Task-space pose difference "a − b", eqs. (114)-(117): ``[p_a − p_b; δϕ(R_a, R_b)]``, ``(..., 6)``;
+    the step's kernel (no checks: :func:`pose_error` is the checked call)."""
+    return torch.cat([p_a - p_b, orientation_error_tensor(R_a, R_b)], dim=-1)
 
 
-def rotation_angle(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
+def rotation_angle_tensor(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     """Angle ``(...,) [rad]`` in ``[0, π]`` of the rotation ``R_a R_bᵀ`` (the paper's ‖e_ori‖ when
     ``R_a = Rd``): ``2 atan2(‖v‖, |w|)`` of its unit quaternion ``(w, v)`` from pytorch-kinematics'
     ``matrix_to_quaternion`` — exact near zero, where ``acos`` of the trace loses half the digits
-    or returns NaN past 1, and near π."""
+    or returns NaN past 1, and near π. No checks (:func:`rotation_angle` is the checked call)."""
     R_a, R_b = torch.broadcast_tensors(torch.as_tensor(R_a), torch.as_tensor(R_b))
     shape = R_a.shape[:-2]
     quat = tf.matrix_to_quaternion((R_a @ R_b.transpose(-1, -2)).reshape(-1, 3, 3))
     angle = 2.0 * torch.atan2(quat[:, 1:].norm(dim=-1), quat[:, 0].abs())
     return angle.reshape(shape)
+
+
+def _checked(names: tuple[str, ...], *tensors: object) -> list[torch.Tensor]:
+    """The public calls' arguments: rotations (:func:`~torch_nnosc._checks.check_rotation`) and
+    positions ``(..., 3)``, all of one floating dtype and device, batch shapes that broadcast."""
+    out = []
+    for name, t in zip(names, tensors, strict=True):
+        if name.startswith("R"):
+            out.append(check_rotation(t, name))
+            continue
+        t = t if torch.is_tensor(t) else torch.as_tensor(t, dtype=torch.float64)
+        if not t.is_floating_point() or t.ndim < 1 or t.shape[-1] != 3:
+            raise ShapeError(f"{name} must be a floating (..., 3) position [m], got {t.dtype} {tuple(t.shape)}")
+        out.append(t)
+    kinds = {(t.dtype, t.device) for t in out}
+    if len(kinds) > 1:
+        raise ShapeError(f"{', '.join(names)} must share one dtype and device, got {sorted(map(str, kinds))}")
+    try:
+        torch.broadcast_shapes(*(t.shape[: -2 if n.startswith("R") else -1] for n, t in zip(names, out, strict=True)))
+    except RuntimeError:
+        raise ShapeError(f"{', '.join(names)}: batch shapes {[tuple(t.shape) for t in out]} do not broadcast") from None
+    return out
+
+
+def orientation_error(R_a: TensorLike, R_b: TensorLike) -> torch.Tensor:
+    """:func:`orientation_error_tensor` (eq. 115) of checked rotations ``R_a, R_b (..., 3, 3)``:
+    :class:`~torch_nnosc.errors.ShapeError` for a matrix that is not a rotation, a shape, dtype or
+    device that does not fit."""
+    return orientation_error_tensor(*_checked(("R_a", "R_b"), R_a, R_b))
+
+
+def pose_error(p_a: TensorLike, R_a: TensorLike, p_b: TensorLike, R_b: TensorLike) -> torch.Tensor:
+    """:func:`pose_error_tensor` (eqs. 114-117) of checked poses: positions ``(..., 3) [m]``, rotations
+    ``(..., 3, 3)``; :class:`~torch_nnosc.errors.ShapeError` as :func:`orientation_error`."""
+    return pose_error_tensor(*_checked(("p_a", "R_a", "p_b", "R_b"), p_a, R_a, p_b, R_b))
+
+
+def rotation_angle(R_a: TensorLike, R_b: TensorLike) -> torch.Tensor:
+    """:func:`rotation_angle_tensor` of checked rotations (``(...,) [rad]``, in ``[0, π]``)."""
+    return rotation_angle_tensor(*_checked(("R_a", "R_b"), R_a, R_b))
 
 
 def jacobian_dot_from_jacobian(J: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:

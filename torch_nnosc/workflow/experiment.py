@@ -59,7 +59,7 @@ from torch_nnosc.control.controllers import TaskSpaceController, _NNController
 from torch_nnosc.control.trajectory import Trajectory
 from torch_nnosc.errors import ConfigError, NNOSCError
 from torch_nnosc.model.dynamics import TaskSpaceDynamics
-from torch_nnosc.model.kinematics import Kinematics, rotation_angle
+from torch_nnosc.model.kinematics import Kinematics, rotation_angle_tensor
 from torch_nnosc.model.linalg import jacobian_inverse_tensor
 from torch_nnosc.model.targets import TaskTarget
 from torch_nnosc.workflow.build import build_controller, build_plant, build_trajectory
@@ -454,7 +454,7 @@ class _Run:
         c = stop - start
         p = c if poses is None else poses
         if p > 0:
-            self.e_ori[start : start + p] = rotation_angle(
+            self.e_ori[start : start + p] = rotation_angle_tensor(
                 self.R_des[start : start + p, None], torch.from_numpy(self.R_chunk[:p])
             ).numpy()
         if c <= 0:
