@@ -387,6 +387,10 @@ CLI_ROWS = {
         ("motor6", "not finite"),
         model=lambda tmp: _puma_with_text(tmp, 'ctrlrange="-21.3 21.3"', 'ctrlrange="-21.3 nan"'),
     ),
+    "tune-storage-is-one-of-its-outputs": Cli(
+        ("tune", "--out", "{tmp}/t", "--storage", "{tmp}/t/best.json", "--trials", "1", *FAST),
+        ("--storage", "one of the outputs"),
+    ),
     "compare-payload-after-the-run": compare(
         "--payload", "1", "--payload-at", "5", needles=("plant.payload_at", "never be picked up")
     ),
@@ -742,8 +746,9 @@ def _checkpoint_with(key: str, change) -> Path:
     return path
 
 
-def _user_arm_checkpoint(change) -> Path:
-    """A checkpoint of an arm loaded from a file, its ``robot_model`` record changed (``None``: removed)."""
+def _user_arm_checkpoint(change, as_list: bool = False) -> Path:
+    """A checkpoint of an arm loaded from a file, its ``robot_model`` record changed (``None``: removed;
+    ``as_list``: replaced by a list)."""
     import shutil
 
     from torch_nnosc.model.robot import robot_path
@@ -759,6 +764,8 @@ def _user_arm_checkpoint(change) -> Path:
     ckpt = torch.load(path, weights_only=True)
     if change is None:
         ckpt["robot_model"] = None
+    elif as_list:
+        ckpt["robot_model"] = [ckpt["robot_model"]["sha256"]]
     else:
         change(ckpt["robot_model"])
     torch.save(ckpt, path)
@@ -870,6 +877,21 @@ def _other_api_rows():
             lambda: load_checkpoint(_user_arm_checkpoint(lambda r: r.update(text=r["text"] + " "))),
             errors.CheckpointError,
             "does not match the sha256",
+        ),
+        "checkpoint-model-suffix-a-path": (  # the cached copy's name: never a path out of the cache
+            lambda: load_checkpoint(_user_arm_checkpoint(lambda r: r.update(suffix="/../../../evil.xml"))),
+            errors.CheckpointError,
+            "is not a model file's",
+        ),
+        "checkpoint-model-sha-a-path": (
+            lambda: load_checkpoint(_user_arm_checkpoint(lambda r: r.update(sha256="../x"))),
+            errors.CheckpointError,
+            "64 hex digits",
+        ),
+        "checkpoint-model-record-a-list": (
+            lambda: load_checkpoint(_user_arm_checkpoint(lambda r: None, as_list=True)),
+            errors.CheckpointError,
+            "'robot_model' must be dict",
         ),
         "checkpoint-model-record-removed": (
             lambda: load_checkpoint(_user_arm_checkpoint(None)),
@@ -1022,13 +1044,14 @@ def test_other_bad_library_input_raises_a_typed_error(name):
 
 def test_the_table_covers_every_command_that_reads_input_and_every_input_error():
     """Every command of ``nnosc --help`` that reads a config, a model file or a checkpoint has rows
-    (tune's own are in test_tune.py; doctor reads none), the rows name only real commands, every typed
-    error the library raises for bad input is expected by a row, and the table keeps its size."""
+    (most of tune's are in tests/workflow/test_tune*.py; doctor reads none), the rows name only real
+    commands, every typed error the library raises for bad input is expected by a row, and the table
+    keeps its size."""
     code, out, _ = _run(["--help"])
     assert code == 0
     commands = set(re.search(r"\{([a-z,]+)\}", out).group(1).split(","))
     covered = {row.argv[0] for row in CLI_ROWS.values()}
-    assert covered == commands - {"tune", "doctor"}, (covered, commands)
+    assert covered == commands - {"doctor"}, (covered, commands)
     library = [_controller_rows(), _spec_rows(), _plant_rows(), _other_api_rows()]
     raised = {error for rows in library for _, error, _ in rows.values()}
     assert raised >= {

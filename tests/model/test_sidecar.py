@@ -166,3 +166,11 @@ def test_a_physics_step_that_does_not_divide_the_period_is_chosen_and_said(tmp_p
         finally:
             package.propagate = propagate
     assert not [r for r in caplog.records[said:] if "does not divide" in r.getMessage()]
+
+
+def test_numbers_are_read_the_yaml_1_2_way(arm):
+    """PyYAML (YAML 1.1) reads ``1e-3`` as text; the configs read it as a number, so does the sidecar."""
+    write_sidecar(arm, f"home: {BENT_HOME}\ndamping: 1e-3\ntorque_limit: [8e1, 8e1, 8e1, 2e1, 2e1, 2e1]\n")
+    robot = load_robot(arm)
+    np.testing.assert_array_equal(robot.viscous, np.full(6, 1e-3))
+    np.testing.assert_array_equal(robot.torque_limit, [80, 80, 80, 20, 20, 20])

@@ -771,6 +771,9 @@ def _claim_tune_outputs(args, cfg: ExperimentConfig, out: Path) -> None:
 
     writes = {f"{n} in --out": out / n for n in OUTPUT_FILES}
     inputs = {"--config": args.config, **_model_inputs(args.robot), "--storage": _storage_file(args.storage)}
+    storage = _storage_file(args.storage)
+    if storage is not None and any(Path(storage).resolve() == Path(w).resolve() for w in writes.values()):
+        raise ConfigError(f"--storage {args.storage}: it is one of the outputs in --out {out}; choose another file")
     own = writes.values() if _same_study(out, args.study or cfg.name, args.storage) else ()
     claim_outputs("nnosc tune", inputs, writes, overwrite=args.overwrite, own=own)
 
@@ -1168,7 +1171,12 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings():
         # the logger says it in one line; the same RuntimeWarning is for library users
         warnings.filterwarnings("ignore", message="the control step runs eagerly", category=RuntimeWarning)
+        warnings.showwarning = _warning_as_log_line  # any other warning: one log line, not Python's two
         return _main(argv)
+
+
+def _warning_as_log_line(message, category, filename, lineno, file=None, line=None) -> None:
+    log.warning("WARNING: %s", message)
 
 
 def _main(argv: list[str]) -> int:

@@ -23,6 +23,7 @@ the robot facts    ``coulomb_pos``, ``stiction``, ... (:mod:`torch_nnosc.model.r
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,7 +93,7 @@ def read_sidecar(model: Path, fact_names: tuple[str, ...]) -> Sidecar:
 def _numbers(
     path: Path, data: dict, key: str, *, positive: bool = False, non_negative: bool = False, scalar: bool = False
 ) -> np.ndarray | None:
-    value = data.get(key)
+    value = _yaml12_numbers(data.get(key))
     if value is None:
         return None
     if scalar and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -112,6 +113,18 @@ def _numbers(
     if non_negative and np.any(out < 0):
         raise ModelFileError(f"{path}: {key} must be non-negative, got {value!r}"[:400])
     return out
+
+
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+def _yaml12_numbers(value: Any) -> Any:
+    """Numbers as YAML 1.2 reads them (PyYAML's 1.1 takes ``1e-3`` for text), as the configs are read."""
+    if isinstance(value, str) and _NUMBER.match(value):
+        return float(value)
+    if isinstance(value, list):
+        return [_yaml12_numbers(v) for v in value]
+    return value
 
 
 def _lock(path: Path, value: object) -> dict[str, float]:

@@ -176,14 +176,20 @@ def _saved_model_path(ckpt: dict, model: str, source: str) -> str:
         return model
     if not isinstance(record.get("text"), str):
         raise CheckpointError(f"{source}: its model file {model} is not there and the checkpoint holds no copy")
-    copy_path = cache_dir() / "models" / f"{record['sha256']}{record.get('suffix') or '.xml'}"
+    recorded = record.get("sidecar")
+    saved_side: dict = recorded if isinstance(recorded, dict) else {}
+    side_text = saved_side.get("text")
+    # one copy per model and sidecar: a copy never meets another checkpoint's sidecar
+    tag = f"-{str(saved_side.get('sha256'))[:16]}" if isinstance(side_text, str) else ""
+    copy_path = cache_dir() / "models" / f"{record['sha256']}{tag}{record.get('suffix') or '.xml'}"
     if not copy_path.is_file():
         atomic_write_text(copy_path, record["text"])
-    saved_side = record.get("sidecar")
-    if isinstance(saved_side, dict) and isinstance(saved_side.get("text"), str):
-        side = sidecar_path(copy_path)
+    side = sidecar_path(copy_path)
+    if isinstance(side_text, str):
         if not side.is_file() or _sidecar_record(side)["sha256"] != saved_side.get("sha256"):
-            atomic_write_text(side, saved_side["text"])
+            atomic_write_text(side, side_text)
+    elif side.is_file():  # left by an earlier version: this copy has no sidecar
+        side.unlink()
     return str(copy_path)
 
 
@@ -272,6 +278,19 @@ def _check_model_record(path: Path, ckpt: dict) -> None:
     config = ckpt["config"] if isinstance(ckpt.get("config"), dict) else {}
     model = (config.get("robot") or {}).get("model") if isinstance(config.get("robot"), dict) else None
     made_before_records = str(ckpt.get("package_version", "")).startswith("0.1.")
+    if record is not None and not isinstance(record, dict):
+        raise CheckpointError(f"{path}: 'robot_model' must be dict, found {type(record).__name__}")
+    if record is not None and model in EMBEDDED_ROBOTS:
+        raise CheckpointError(f"{path}: records a model file for robot.model {model!r}, an embedded robot")
+    if record is not None:
+        sha, suffix = record.get("sha256"), record.get("suffix")
+        # both name the cached copy's file: a hex digest and a model suffix only, never a path
+        if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+            raise CheckpointError(f"{path}: 'robot_model' has no sha256 (64 hex digits) of its model file")
+        if suffix not in (None, "", ".xml", ".mjcf", ".urdf", ".XML", ".URDF"):
+            raise CheckpointError(
+                f"{path}: 'robot_model' suffix {_plain_text(str(suffix), 40)!r} is not a model file's"
+            )
     if record is None:
         if isinstance(model, str) and model not in EMBEDDED_ROBOTS and not made_before_records:
             raise CheckpointError(
@@ -279,8 +298,6 @@ def _check_model_record(path: Path, ckpt: dict) -> None:
                 "the arm cannot be checked"
             )
         return
-    if not isinstance(record.get("sha256"), str):
-        raise CheckpointError(f"{path}: 'robot_model' has no sha256 of its model file")
     text = record.get("text")
     if text is not None and (
         not isinstance(text, str) or hashlib.sha256(text.encode("utf-8")).hexdigest() != record["sha256"]
