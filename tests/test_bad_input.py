@@ -236,6 +236,9 @@ CLI_ROWS = {
         raw=lambda b: __import__("pickle").dumps({"a": 1}, protocol=4), needles=("weights_only=True",)
     ),
     "ckpt-pass-index-beyond-passes": evaluate(ckpt=_set(pass_index=5, passes=1), needles=("pass_index 5",)),
+    "ckpt-config-without-controller": evaluate(
+        ckpt=lambda c: c["config"].pop("controller"), needles=("no controller section",)
+    ),
     "ckpt-numpy-array": evaluate(
         ckpt=lambda c: c.update(extra=np.zeros(3)), needles=("Python objects",), forbidden=("weights_only=False",)
     ),
@@ -850,6 +853,32 @@ def _other_api_rows():
             lambda: tn_orientation_error(torch.eye(3, dtype=f64), torch.ones(1, 3, 3, dtype=f64)),
             errors.ShapeError,
             "R_b is not a rotation matrix",
+        ),
+        "controller-gains-a-string": (
+            lambda: NNObserverController("puma560", gains="x"),
+            errors.ConfigError,
+            "gains must be a ObserverGains",
+        ),
+        "controller-filter-a-number": (
+            lambda: LagrangianController(filter=3),
+            errors.ConfigError,
+            "filter must be a FilterSpec",
+        ),
+        "hold-target-of-mixed-dtypes": (
+            lambda: TaskTarget.hold(torch.zeros(3, dtype=f64), torch.eye(3)),
+            errors.ShapeError,
+            "one dtype and device",
+        ),
+        "save-checkpoint-over-a-recording": (
+            lambda: save_checkpoint(
+                Path(tempfile.mkdtemp()) / "r.arrows",
+                NNObserverController(),
+                load_config(None, ["controller.compile=false"]),
+                0,
+                1,
+            ),
+            errors.CheckpointError,
+            "a recording is never replaced",
         ),
         "kinematics-float16": (lambda: Kinematics("puma560", dtype=torch.float16), errors.ConfigError, "float16"),
         "network-float16": (

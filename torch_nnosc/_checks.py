@@ -74,6 +74,8 @@ def as_batch(
             raise ShapeError(f"{name}: cannot convert {type(x).__name__} to a tensor ({exc})") from None
     if not (x.is_floating_point() or x.dtype in (torch.int32, torch.int64)):
         raise ShapeError(f"{name}: expected a real floating-point tensor, got dtype {x.dtype}")
+    if x.device.type == "meta":
+        raise ShapeError(f"{name}: a tensor on the 'meta' device holds no values")
     if tuple(x.shape) == tail:
         x = x.unsqueeze(0)
     expected = f"({'B' if batch is None else batch}, {', '.join(map(str, tail))})"

@@ -174,3 +174,9 @@ def test_numbers_are_read_the_yaml_1_2_way(arm):
     robot = load_robot(arm)
     np.testing.assert_array_equal(robot.viscous, np.full(6, 1e-3))
     np.testing.assert_array_equal(robot.torque_limit, [80, 80, 80, 20, 20, 20])
+
+
+def test_a_key_given_twice_is_refused(arm):
+    write_sidecar(arm, f"home: {BENT_HOME}\ndamping: 1\ndamping: 2\n")
+    with pytest.raises(ModelFileError, match="duplicate key 'damping'"):
+        load_robot(arm)

@@ -789,11 +789,15 @@ def _storage_file(storage: str | None) -> str | None:
 
 def _same_study(out: Path, study: str, storage: str | None) -> bool:
     """Whether the outputs in ``out`` are those of the study this search continues: ``best.json``
-    names it, or (no trial completed yet) the default storage ``out/study.db`` holds them."""
+    names it and its storage, or (no trial completed yet) the default storage ``out/study.db`` holds them."""
     import json
 
+    from torch_nnosc.workflow.tune import storage_description
+
     try:
-        return json.loads((out / "best.json").read_text()).get("study") == study
+        best = json.loads((out / "best.json").read_text())
+        saved = best.get("storage")
+        return best.get("study") == study and (saved is None or saved == storage_description(storage, out))
     except FileNotFoundError:
         return storage is None and (out / "study.db").is_file()
     except (OSError, ValueError, AttributeError):

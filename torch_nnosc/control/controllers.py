@@ -398,6 +398,15 @@ def _slot_buffer(module: nn.Module, name: str) -> torch.Tensor:
     raise ShapeError(f"{where}: expected a tensor, got {got}")
 
 
+def _spec_arg(value: object, spec: type, name: str):
+    """A constructor's spec argument: ``spec()`` for ``None``, the value if it is one, else a typed error."""
+    if value is None:
+        return spec()
+    if not isinstance(value, spec):
+        raise ConfigError(f"{name} must be a {spec.__name__} (torch_nnosc.{spec.__name__}), got {type(value).__name__}")
+    return value
+
+
 def _one_line(exc: BaseException, limit: int = 200) -> str:
     return " ".join(str(exc).split())[:limit] or type(exc).__name__
 
@@ -1032,7 +1041,7 @@ class NNObserverController(_NNController):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ):
-        gains = ObserverGains() if gains is None else gains
+        gains = _spec_arg(gains, ObserverGains, "gains")
         super().__init__(
             robot,
             dt,
@@ -1041,8 +1050,8 @@ class NNObserverController(_NNController):
             device,
             min_singular_value,
             compile,
-            NullSpaceGains() if null_space is None else null_space,
-            NetworkSpec() if networks is None else networks,
+            _spec_arg(null_space, NullSpaceGains, "null_space"),
+            _spec_arg(networks, NetworkSpec, "networks"),
             adapt,
         )
         self._check_euler(self.spec, gains)
@@ -1115,8 +1124,8 @@ class NNFilteredController(_NNController):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ):
-        gains = FilteredGains() if gains is None else gains
-        filter = FilterSpec() if filter is None else filter
+        gains = _spec_arg(gains, FilteredGains, "gains")
+        filter = _spec_arg(filter, FilterSpec, "filter")
         super().__init__(
             robot,
             dt,
@@ -1125,8 +1134,8 @@ class NNFilteredController(_NNController):
             device,
             min_singular_value,
             compile,
-            NullSpaceGains() if null_space is None else null_space,
-            NetworkSpec() if networks is None else networks,
+            _spec_arg(null_space, NullSpaceGains, "null_space"),
+            _spec_arg(networks, NetworkSpec, "networks"),
             adapt,
         )
         self._check_euler(self.spec)
@@ -1194,8 +1203,8 @@ class LagrangianController(TaskSpaceController):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ):
-        gains = LagrangianGains() if gains is None else gains
-        filter = FilterSpec(cutoff_hz=20.0, order=2) if filter is None else filter
+        gains = _spec_arg(gains, LagrangianGains, "gains")
+        filter = FilterSpec(cutoff_hz=20.0, order=2) if filter is None else _spec_arg(filter, FilterSpec, "filter")
         super().__init__(
             robot,
             dt,
@@ -1204,7 +1213,7 @@ class LagrangianController(TaskSpaceController):
             device,
             min_singular_value,
             compile,
-            NullSpaceGains() if null_space is None else null_space,
+            _spec_arg(null_space, NullSpaceGains, "null_space"),
         )
         self.dynamics = RigidBodyDynamics(self.robot, dtype=dtype, device=device)
         self.register_buffer("Kp", gain_tensor(gains.Kp, "Kp", self.batch_size, 6, dtype=dtype, device=device))

@@ -64,7 +64,7 @@ def read_sidecar(model: Path, fact_names: tuple[str, ...]) -> Sidecar:
     import yaml
 
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), Loader=_strict_loader()) or {}  # noqa: S506 - a SafeLoader subclass
     except (OSError, yaml.YAMLError) as exc:
         raise ModelFileError(f"{path}: cannot read the robot facts ({' '.join(str(exc).split())[:300]})") from None
     if not isinstance(data, dict):
@@ -88,6 +88,22 @@ def read_sidecar(model: Path, fact_names: tuple[str, ...]) -> Sidecar:
         frictionloss=_numbers(path, data, "frictionloss", scalar=True, non_negative=True),
         facts={k: v for k, v in data.items() if k in fact_names},
     )
+
+
+def _strict_loader():
+    """PyYAML's safe loader refusing a key given twice (as the configs' reader does): the second
+    would silently win."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            keys = [self.construct_object(k, deep=deep) for k, _ in node.value]
+            twice = sorted({str(k) for k in keys if keys.count(k) > 1})
+            if twice:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {twice[0]!r}", node.start_mark)
+            return super().construct_mapping(node, deep=deep)
+
+    return Loader
 
 
 def _numbers(

@@ -59,8 +59,11 @@ class TaskTarget(NamedTuple):
                 f"TaskTarget.hold: p must be (3,) or (B, 3) [m] and R (3, 3) or (B, 3, 3) (one B, or 1), "
                 f"got p {tuple(p.shape)} and R {tuple(R.shape)}"
             )
-        if not (p.is_floating_point() and R.is_floating_point()):
-            raise ShapeError(f"TaskTarget.hold: p and R must be floating point, got {p.dtype} and {R.dtype}")
+        if not (p.is_floating_point() and R.is_floating_point()) or p.dtype != R.dtype or p.device != R.device:
+            raise ShapeError(
+                f"TaskTarget.hold: p and R must be floating point of one dtype and device, got {p.dtype} on "
+                f"{p.device} and {R.dtype} on {R.device}"
+            )
         check_rotation(R, "TaskTarget.hold: R")
         if p.device.type == "meta" or not bool(torch.isfinite(p).all()):
             raise ShapeError(f"TaskTarget.hold: p must be finite, got {p.flatten()[:6].tolist()}")

@@ -87,6 +87,8 @@ def save_checkpoint(
         )
     if not isinstance(cfg, ExperimentConfig):
         raise CheckpointError(f"save_checkpoint: cfg must be an ExperimentConfig, got {type(cfg).__name__}")
+    if Path(path).suffix == ".arrows":
+        raise CheckpointError(f"save_checkpoint: {path} is a recording's name: a recording is never replaced")
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -267,6 +269,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise CheckpointError(
             f"{path}: pass_index {ckpt['pass_index']} is not one of its {passes} passes (0 to {passes - 1})"
         )
+    missing = [k for k in ("robot", "controller") if not isinstance(ckpt["config"].get(k), dict)]
+    if missing:  # the sections that say what the weights are: never filled in from the defaults
+        raise CheckpointError(f"{path}: its saved config has no {' or '.join(missing)} section")
     _check_model_record(path, ckpt)
     return ckpt
 

@@ -456,13 +456,20 @@ def _rdb_storage(optuna, url: str, engine_kwargs: dict, attempts: int = 5):
     raise AssertionError("unreachable")
 
 
+def storage_description(url: str | None, out: Path) -> str:
+    """How :func:`open_storage` names a storage (``best.json``'s ``storage``: which study its outputs are of)."""
+    if url is None:
+        return f"sqlite:///{(out / 'study.db').resolve()}"
+    return url if "://" in url else f"journal file {Path(url)}"
+
+
 def open_storage(url: str | None, out: Path):
     """The Optuna storage: ``None`` → ``sqlite:///OUT/study.db``; a URL with ``://`` → an RDB
     storage (SQLAlchemy); anything else → an Optuna journal file at that path. Returns
     ``(storage, description)``; a storage that cannot be opened is a :class:`TuneError`."""
     optuna = _optuna()
     if url is None:
-        url = f"sqlite:///{(out / 'study.db').resolve()}"
+        url = storage_description(None, out)
     try:
         if "://" in url:
             kwargs = {}
@@ -476,7 +483,7 @@ def open_storage(url: str | None, out: Path):
         ensure_file_target(journal, "study journal")
         from optuna.storages.journal import JournalFileBackend
 
-        return optuna.storages.JournalStorage(JournalFileBackend(str(journal))), f"journal file {journal}"
+        return optuna.storages.JournalStorage(JournalFileBackend(str(journal))), storage_description(url, out)
     except NNOSCError as exc:
         raise TuneError(f"--storage {url}: {exc}") from None
     except Exception as exc:  # SQLAlchemy / Optuna: an unknown dialect, a bad URL, a locked or corrupt file
@@ -696,6 +703,8 @@ def tune(
     store, where = open_storage(storage, out)
     study_name = study_name or cfg.name
     study, existing, notes = _open_study(optuna, store, where, study_name, cfg, ev_cfg, space, settings)
+    if study.user_attrs.get("nnosc_storage") != where:  # best.json names it: whose outputs --out holds
+        study.set_user_attr("nnosc_storage", where)
     notes = [*prepared, *notes]
     if report:
         report(
@@ -1296,6 +1305,7 @@ def _write_best(study, handed, cfg, space, out: Path, confirmation: dict) -> lis
         files.append(atomic_write_text(out / "best.yaml", text))
     summary = {
         "study": study.study_name,
+        "storage": study.user_attrs.get("nnosc_storage"),
         "trial": shown.number,
         "score_mm": shown.value,
         "params": dict(shown.params),
