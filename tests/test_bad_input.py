@@ -388,7 +388,7 @@ CLI_ROWS = {
     "model-with-a-nan-force-range": Cli(
         ("train", "--robot", "{model}", "--out", "{tmp}/o", *FAST),
         ("motor6", "not finite"),
-        model=lambda tmp: _puma_with_text(tmp, 'ctrlrange="-21.3 21.3"', 'ctrlrange="-21.3 nan"'),
+        model=lambda tmp: _puma_with('ctrlrange="-21.3 21.3"', 'ctrlrange="-21.3 nan"', tmp),
     ),
     "tune-storage-is-one-of-its-outputs": Cli(
         ("tune", "--out", "{tmp}/t", "--storage", "{tmp}/t/best.json", "--trials", "1", *FAST),
@@ -463,16 +463,6 @@ def _materialise(row: Cli, tmp: Path, good: Path) -> tuple[list[str], dict[str, 
 
 
 MARKS = {"cuda-without-gpu": no_cuda}
-
-
-def _puma_with_text(tmp: Path, old: str, new: str) -> Path:
-    from torch_nnosc.model.robot import robot_path
-
-    text = robot_path("puma560").read_text()
-    assert old in text, old
-    path = tmp / "puma_edited.xml"
-    path.write_text(text.replace(old, new, 1))
-    return path
 
 
 def _user_arm(tmp: Path, *, effort: bool = True, fingers: bool = False, home=None, sidecar: str = "") -> Path:
@@ -724,13 +714,14 @@ def test_bad_plant_input_raises_and_changes_no_state(plant, name, monkeypatch):
     assert q.shape == (1, 6)
 
 
-def _puma_with(old: str, new: str) -> Path:
-    """A copy of the PUMA 560's model file with one attribute changed (in a fresh temporary folder)."""
+def _puma_with(old: str, new: str, folder: Path | None = None) -> Path:
+    """A copy of the PUMA 560's model file with one attribute changed, in ``folder`` (default: a fresh
+    temporary one)."""
     from torch_nnosc.model.robot import robot_path
 
     text = robot_path("puma560").read_text()
     assert old in text, old
-    path = Path(tempfile.mkdtemp()) / "puma_edited.xml"
+    path = (folder or Path(tempfile.mkdtemp())) / "puma_edited.xml"
     path.write_text(text.replace(old, new, 1))
     return path
 
